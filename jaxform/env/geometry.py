@@ -1,0 +1,111 @@
+"""Closed-form geometry: ray casts and clearances. Never marches along a ray.
+
+Each primitive handles one ray (or point) against one shape; `vmap` lifts it over shapes, rays
+and robots. A miss returns +inf so that `min` composes hits across shape kinds.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+INF = jnp.inf
+
+
+def wrap_angle(a: jax.Array) -> jax.Array:
+    """Wrap to (-pi, pi]."""
+    return jnp.pi - jnp.mod(jnp.pi - a, 2.0 * jnp.pi)
+
+
+def cross2(a: jax.Array, b: jax.Array) -> jax.Array:
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def safe_norm(v: jax.Array, axis: int = -1) -> jax.Array:
+    """Euclidean norm whose gradient stays finite at zero (coincident bodies)."""
+    sq = jnp.sum(v * v, axis=axis)
+    pos = sq > 0.0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
+
+
+# --- one ray against one shape -------------------------------------------------------------
+
+def ray_circle(o: jax.Array, u: jax.Array, c: jax.Array, r: jax.Array, mask: jax.Array) -> jax.Array:
+    """Distance along the unit ray o + t u to the circle (c, r); 0 from inside, inf on a miss."""
+    oc = o - c  # (2,)
+    b = jnp.dot(u, oc)
+    cc = jnp.dot(oc, oc) - r * r  # t0 * t1 for the two roots
+    # Float32 cancels in b^2 - cc and in t0 = -b - sqrt(disc) for far circles. Instead: disc from
+    # the perpendicular offset (small numbers), and t0 = cc / t1 with t1 = -b + sqrt(disc), a sum
+    # of two positives (b < 0 whenever the circle is ahead).
+    perp = oc - b * u
+    disc = r * r - jnp.dot(perp, perp)
+    hit = (disc >= 0.0) & (b < 0.0)
+    t1 = -b + jnp.sqrt(jnp.where(hit, disc, 1.0))  # the inner where keeps sqrt'(0) = inf out of grads
+    t = jnp.where(cc <= 0.0, 0.0, jnp.where(hit, cc / jnp.where(hit, t1, 1.0), INF))
+    return jnp.where(mask, t, INF)
+
+
+def ray_segment(o: jax.Array, u: jax.Array, a: jax.Array, b: jax.Array, mask: jax.Array) -> jax.Array:
+    """Distance along the unit ray o + t u to the segment [a, b]; inf on a miss or when parallel."""
+    e = b - a
+    ao = a - o
+    denom = cross2(u, e)
+    ok = jnp.abs(denom) > 1e-12
+    inv = 1.0 / jnp.where(ok, denom, 1.0)
+    t = cross2(ao, e) * inv
+    s = cross2(ao, u) * inv
+    hit = ok & (t >= 0.0) & (s >= 0.0) & (s <= 1.0) & mask
+    return jnp.where(hit, t, INF)
+
+
+def ray_arena(o: jax.Array, u: jax.Array, half: jax.Array) -> jax.Array:
+    """Distance along the ray from inside the square [-half, half]^2 to its boundary."""
+    # Per axis the exit is at +half for u > 0 and -half for u < 0; a zero component never exits.
+    wall = jnp.where(u >= 0.0, half, -half)
+    safe_u = jnp.where(u == 0.0, 1.0, u)
+    t = jnp.where(u == 0.0, INF, (wall - o) / safe_u)
+    return jnp.maximum(jnp.min(t), 0.0)
+
+
+# --- one point against one shape: clearance to the body surface ----------------------------
+
+def point_segment_dist(p: jax.Array, a: jax.Array, b: jax.Array, mask: jax.Array) -> jax.Array:
+    e = b - a
+    s = jnp.clip(jnp.dot(p - a, e) / jnp.maximum(jnp.dot(e, e), 1e-12), 0.0, 1.0)
+    return jnp.where(mask, safe_norm(p - (a + s * e)), INF)
+
+
+def point_circle_dist(p: jax.Array, c: jax.Array, r: jax.Array, mask: jax.Array) -> jax.Array:
+    """Signed distance to the circle's surface (negative inside)."""
+    return jnp.where(mask, safe_norm(p - c) - r, INF)
+
+
+def point_arena_dist(p: jax.Array, half: jax.Array) -> jax.Array:
+    return jnp.min(half - jnp.abs(p))
+
+
+# --- lifted over rays ----------------------------------------------------------------------
+# Shapes are few and their count is static, so a Python loop over them keeps every op an
+# elementwise update of the (R,) ranges; vmapping over shapes and reducing a short axis is
+# about twice as slow on CPU.
+
+def ray_directions(theta: jax.Array, n_rays: int) -> jax.Array:
+    """(R, 2) unit vectors of equiangular rays starting at the heading (one sin/cos per pose)."""
+    ang = jnp.arange(n_rays) * (2.0 * jnp.pi / n_rays)
+    base = jnp.stack([jnp.cos(ang), jnp.sin(ang)], -1)  # constant-folded by XLA
+    c, s = jnp.cos(theta), jnp.sin(theta)
+    return jnp.stack([c * base[:, 0] - s * base[:, 1], s * base[:, 0] + c * base[:, 1]], -1)
+
+
+def lidar_scan(pose, n_rays, half, circ_c, circ_r, circ_m, seg_a, seg_b, seg_m, r_min, r_max) -> jax.Array:
+    """(R,) ranges of one robot's scan against the arena, circles (C,) and segments (S,), clipped."""
+    o = pose[:2]
+    dirs = ray_directions(pose[2], n_rays)  # (R, 2)
+    over_rays = lambda f: jax.vmap(f, (None, 0, None, None, None))  # noqa: E731
+    t = jax.vmap(ray_arena, (None, 0, None))(o, dirs, half)
+    for k in range(circ_c.shape[0]):
+        t = jnp.minimum(t, over_rays(ray_circle)(o, dirs, circ_c[k], circ_r[k], circ_m[k]))
+    for k in range(seg_a.shape[0]):
+        t = jnp.minimum(t, over_rays(ray_segment)(o, dirs, seg_a[k], seg_b[k], seg_m[k]))
+    return jnp.clip(t, r_min, r_max)

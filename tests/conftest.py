@@ -1,0 +1,40 @@
+import jax
+import jax.numpy as jnp
+import pytest
+
+from jaxform import env
+from jaxform.env.formation import reset_state
+
+
+_reset = jax.jit(reset_state, static_argnums=1)
+
+
+def make_state(p: env.EnvParams, pose, target=(3.0, 3.0), circles=(), segments=(), dynamic=(), d_ref=1.0,
+               prev_action=None):
+    """A hand-built state: circles [(x, y, r)], segments [((ax, ay), (bx, by))], dynamic [(x, y, r, vx, vy)]."""
+    s = _reset(jax.random.PRNGKey(0), p)
+    o = s.obstacles
+    C, S, M = o.circle_pos.shape[0], o.seg_a.shape[0], o.dyn_pos.shape[0]
+    assert len(circles) <= C and len(segments) <= S and len(dynamic) <= M
+
+    def fill(rows, width, size):
+        arr = jnp.zeros((size, width))
+        if rows:
+            arr = arr.at[: len(rows)].set(jnp.asarray(rows, jnp.float32).reshape(len(rows), width))
+        return arr, jnp.arange(size) < len(rows)
+
+    circ, cm = fill(list(circles), 3, C)
+    seg, sm = fill([(a[0], a[1], b[0], b[1]) for a, b in segments], 4, S)
+    dyn, dm = fill(list(dynamic), 5, M)
+    o = o.replace(circle_pos=circ[:, :2], circle_r=circ[:, 2], circle_mask=cm,
+                  seg_a=seg[:, :2], seg_b=seg[:, 2:], seg_mask=sm,
+                  dyn_pos=dyn[:, :2], dyn_r=dyn[:, 2], dyn_vel=dyn[:, 3:], dyn_mask=dm)
+    n = p.n_robots
+    return s.replace(pose=jnp.asarray(pose, jnp.float32), obstacles=o, d_ref=jnp.float32(d_ref),
+                     targets=jnp.asarray([target], jnp.float32), target_idx=jnp.int32(0),
+                     prev_action=jnp.zeros((n, 2)) if prev_action is None else jnp.asarray(prev_action, jnp.float32))
+
+
+@pytest.fixture
+def state_factory():
+    return make_state

@@ -1,0 +1,111 @@
+"""Lidar against an independent exact reference: shapely line intersections in float64."""
+
+import jax
+import numpy as np
+import pytest
+import shapely
+from shapely.geometry import LineString, Point
+
+from jaxform import env
+from jaxform.env.geometry import ray_arena, ray_circle, ray_directions, ray_segment, wrap_angle
+from jaxform.env.observation import scan
+from jaxform.env.formation import reset_state
+
+# A 2048-gon deviates from its circle by r(1 - cos(pi/2048)) < 4e-7 m.
+QUAD_SEGS = 512
+
+
+def cross(a, b):
+    return a[0] * b[1] - a[1] * b[0]
+
+
+def reference_scan(state, p):
+    """(N, R) ranges and (N, R) graze flags, from shapely, for every robot of one state."""
+    s = jax.tree.map(np.asarray, state)
+    o = s.obstacles
+    h = p.arena_half
+    bodies = [LineString([(-h, -h), (h, -h), (h, h), (-h, h), (-h, -h)])]
+    discs = []
+    for c, r, m in list(zip(o.circle_pos, o.circle_r, o.circle_mask)) + list(zip(o.dyn_pos, o.dyn_r, o.dyn_mask)):
+        if m:
+            discs.append((np.float64(c), float(r), None))
+    for a, b, m in zip(o.seg_a, o.seg_b, o.seg_mask):
+        if m:
+            bodies.append(LineString([a, b]))
+    n = p.n_robots
+    for j in range(n):
+        discs.append((np.float64(s.pose[j, :2]), p.robot_radius, j))
+    out = np.zeros((n, p.n_rays))
+    graze = np.zeros((n, p.n_rays), bool)
+    for i in range(n):
+        origin = np.float64(s.pose[i, :2])
+        dirs = np.asarray(ray_directions(s.pose[i, 2], p.n_rays), np.float64)  # (R, 2)
+        rays = shapely.linestrings(np.stack([np.broadcast_to(origin, dirs.shape), origin + 20.0 * dirs], 1))
+        geoms = bodies + [Point(c).buffer(r, quad_segs=QUAD_SEGS).exterior for c, r, owner in discs if owner != i]
+        best = np.full(p.n_rays, 20.0)
+        for g in geoms:
+            pts, idx = shapely.get_coordinates(shapely.intersection(rays, g), return_index=True)
+            if len(idx):
+                np.minimum.at(best, idx, np.linalg.norm(pts - origin, axis=1))
+        for c, r, owner in discs:
+            if owner == i:
+                continue
+            if np.linalg.norm(origin - c) <= r:
+                best[:] = 0.0  # a sensor inside a body sees nothing beyond it (jaxform's convention)
+            # Near-tangent rays are ill-conditioned in float32 (t moves like sqrt(eps)).
+            perp = np.abs(cross(dirs.T, c - origin))
+            graze[i] |= (np.abs(perp - r) < 2e-3) & (dirs @ (c - origin) > 0)
+        for g in bodies[1:]:
+            a, b = np.asarray(g.coords)
+            graze[i] |= np.minimum(np.abs(cross(dirs.T, a - origin)), np.abs(cross(dirs.T, b - origin))) < 2e-3
+        out[i] = np.clip(best, p.lidar_min, p.lidar_max)
+    return out, graze
+
+
+SCENARIOS = [
+    dict(n_robots=3, n_static_min=3, n_static_max=3),
+    dict(n_robots=4, n_static_min=4, n_static_max=8, static_kinds=("cylinder", "box", "wall"),
+         n_dynamic_min=3, n_dynamic_max=4),
+    dict(n_robots=6, n_static_min=5, n_static_max=6, static_kinds=("box", "wall"), n_dynamic_min=2,
+         n_dynamic_max=2, start="in_formation"),
+]
+
+
+@pytest.mark.parametrize("kw", SCENARIOS)
+def test_lidar_matches_shapely(kw):
+    p = env.EnvParams(**kw, lidar_max=5.0)  # beyond the 3.5 m sensor, so more hits are checked
+    keys = jax.random.split(jax.random.PRNGKey(7), 70)
+    states = jax.vmap(reset_state, (0, None))(keys, p)
+    # Move the robots off their start layout so robots see each other at all ranges.
+    jitter = jax.random.uniform(jax.random.PRNGKey(1), states.pose.shape, minval=-0.6, maxval=0.6)
+    states = states.replace(pose=states.pose + jitter)
+    ranges = np.asarray(jax.jit(jax.vmap(scan, (0, None)), static_argnums=1)(states, p))
+    checked = 0
+    for b in range(len(keys)):
+        ref, graze = reference_scan(jax.tree.map(lambda x: x[b], states), p)
+        ok = ~graze
+        np.testing.assert_allclose(ranges[b][ok], ref[ok], atol=1e-5, rtol=0)
+        checked += ok.sum()
+    assert checked > 0.95 * len(keys) * p.n_robots * p.n_rays
+
+
+def test_ray_primitives_by_hand():
+    o = np.array([0.0, 0.0], np.float32)
+    u = np.array([1.0, 0.0], np.float32)
+    assert float(ray_circle(o, u, np.array([2.0, 0.0]), 0.5, True)) == pytest.approx(1.5)
+    assert float(ray_circle(o, u, np.array([-2.0, 0.0]), 0.5, True)) == np.inf  # behind
+    assert float(ray_circle(o, u, np.array([2.0, 0.0]), 0.5, False)) == np.inf  # masked
+    assert float(ray_circle(o, u, np.array([0.1, 0.0]), 0.5, True)) == 0.0  # inside
+    assert float(ray_segment(o, u, np.array([1.0, -1.0]), np.array([1.0, 1.0]), True)) == pytest.approx(1.0)
+    assert float(ray_segment(o, u, np.array([1.0, 0.5]), np.array([1.0, 1.0]), True)) == np.inf
+    assert float(ray_segment(o, u, np.array([1.0, 0.0]), np.array([2.0, 0.0]), True)) == np.inf  # parallel
+    assert float(ray_arena(np.array([1.0, 2.0]), u, 5.0)) == pytest.approx(4.0)
+    d = np.array([np.cos(np.pi / 4), np.sin(np.pi / 4)], np.float32)
+    assert float(ray_arena(np.array([0.0, 0.0]), d, 5.0)) == pytest.approx(5 * np.sqrt(2), rel=1e-6)
+
+
+def test_wrap_angle_half_open():
+    a = np.array([np.pi, -np.pi, 3 * np.pi, 0.1, -0.1, 2 * np.pi + 0.5], np.float32)
+    w = np.asarray(wrap_angle(a))
+    assert np.all(w > -np.pi) and np.all(w <= np.pi + 1e-6)
+    np.testing.assert_allclose(w, [np.pi, np.pi, np.pi, 0.1, -0.1, 0.5], atol=1e-5)
