@@ -23,6 +23,11 @@ from .state import EnvState, Obstacles
 REWARD_TERMS = ("r_goal", "r_collision", "r_formation", "r_centroid", "r_filter", "r_obstacle")
 
 
+def _pair_sum(x: jax.Array) -> jax.Array:
+    """(N, 2) -> (N,); explicit, since XLA CPU reduces size-2 axes slowly under vmap."""
+    return x[:, 0] + x[:, 1]
+
+
 def unicycle(pose: jax.Array, action: jax.Array, dt: float) -> jax.Array:
     """Paper eq. (model): one Euler step of x' = v cos(theta), y' = v sin(theta), theta' = w."""
     v, w = action[..., 0], action[..., 1]
@@ -71,8 +76,11 @@ def reset(key: chex.PRNGKey, params: EnvParams):
 
 
 def reset_state(key: chex.PRNGKey, params: EnvParams) -> EnvState:
+    return _reset_from(Draws(key, scenarios.reset_draws(params)), params)
+
+
+def _reset_from(u: Draws, params: EnvParams) -> EnvState:
     p = params
-    u = Draws(key, scenarios.reset_draws(p))
     d_ref = jnp.asarray(p.d_ref_choices)[u.randint((), 0, len(p.d_ref_choices))]
     if p.mode == "path":
         path_id = jnp.where(p.path_id >= 0, p.path_id, u.randint((), 0, scenarios.N_PATHS))
@@ -104,7 +112,9 @@ def step(key: chex.PRNGKey, state: EnvState, action: jax.Array, params: EnvParam
     n = p.n_robots
     chex.assert_shape(action, (n, 2))
     chex.assert_type(action, float)
-    k_target, k_reset = jax.random.split(key)
+    # One draw serves the respawned target (2 uniforms) and the auto-reset: each jax.random call
+    # costs about 150 ns per environment on CPU.
+    u = Draws(key, 2 + scenarios.reset_draws(p))
 
     applied = clip_action(action, p)
     proposed = applied if action_rl is None else clip_action(action_rl, p)
@@ -129,7 +139,7 @@ def step(key: chex.PRNGKey, state: EnvState, action: jax.Array, params: EnvParam
     target_timeout = jnp.zeros((), bool)
     finished = jnp.zeros((), bool)
     if p.mode == "train":
-        respawn = scenarios.sample_target(Draws(k_target, 2), p, s.obstacles, c, s.d_ref)
+        respawn = scenarios.sample_target(u, p, s.obstacles, c, s.d_ref)
         s = s.replace(targets=jnp.where(goal, respawn[None], s.targets),
                       target_step=jnp.where(goal, 0, s.target_step))
     elif p.mode == "path":
@@ -149,9 +159,9 @@ def step(key: chex.PRNGKey, state: EnvState, action: jax.Array, params: EnvParam
     d_nbr = safe_norm(pose[:, None, :2] - pose[neighbours(n), :2])  # (N, 2)
     dev = jnp.abs(d_nbr - s.d_ref)
     dense = {
-        "r_formation": -p.w_formation * jnp.sum(jnp.where(dev > p.formation_tol, dev, 0.0), axis=1),
+        "r_formation": -p.w_formation * _pair_sum(jnp.where(dev > p.formation_tol, dev, 0.0)),
         "r_centroid": -p.w_centroid * jnp.broadcast_to(d_ct, (n,)),
-        "r_filter": -p.w_filter * jnp.sum(jnp.abs(proposed - applied), axis=1),
+        "r_filter": -p.w_filter * _pair_sum(jnp.abs(proposed - applied)),
         "r_obstacle": -p.w_obstacle * jnp.maximum(p.obstacle_safe - d_obs, 0.0),
     }
     otherwise = ~goal & ~failed
@@ -175,6 +185,8 @@ def step(key: chex.PRNGKey, state: EnvState, action: jax.Array, params: EnvParam
 
     # --- auto-reset ---
     done = terminated | truncated
-    s = jax.tree.map(lambda a, b: jnp.where(done, a, b), reset_state(k_reset, p), s)
+    if p.mode != "train":
+        u.uniform((2,))  # keep the reset's draws the same in every mode
+    s = jax.tree.map(lambda a, b: jnp.where(done, a, b), _reset_from(u, p), s)
     obs = jnp.where(done, observe(s, p, scan(s, p))[0], obs)
     return obs, s, reward, terminated, truncated, info

@@ -5,7 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .geometry import lidar_scan, ray_directions, safe_norm, wrap_angle
+from .geometry import dot2, lidar_scan, ray_directions, safe_norm, wrap_angle
 from .params import EnvParams
 from .state import EnvState
 
@@ -70,7 +70,8 @@ def nearest_obstacle(pose, ranges, nbr_xy, p: EnvParams):
     rel = wrap_angle(jnp.arange(p.n_rays) * (2.0 * jnp.pi / p.n_rays))
     hits = pose[:2] + ranges[:, None] * ray_directions(pose[2], p.n_rays)  # (R, 2)
     gap = hits[:, None, :] - nbr_xy[None, :, :]  # (R, 2, 2)
-    near_nbr = jnp.any(jnp.sum(gap * gap, -1) < p.neighbour_skip ** 2, axis=1)
+    d2 = dot2(gap, gap)  # (R, 2)
+    near_nbr = (d2[:, 0] < p.neighbour_skip ** 2) | (d2[:, 1] < p.neighbour_skip ** 2)
     masked = jnp.where((ranges < p.lidar_max) & ~near_nbr, ranges, p.lidar_max)
     d = jnp.min(masked)
     # Bearing of the first ray at that range; two plain reductions are cheaper than argmin on CPU.

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from .draws import Draws
-from .geometry import point_circle_dist, point_segment_dist, safe_norm
+from .geometry import dot2, point_circle_dist, point_segment_dist, safe_norm
 from .params import EnvParams, STARTS
 from .state import Obstacles
 
@@ -212,10 +212,11 @@ def _place(u: Draws, radius, half, active, fixed_pos, fixed_room, gap, n_cand):
     pos, ok = [], []
     for k in range(n):
         c = candidates(u, n_cand, half[k])  # (K, 2)
-        d2 = jnp.sum((c[:, None, :] - fixed_pos[None, :, :]) ** 2, -1)  # (K, F)
+        off = c[:, None, :] - fixed_pos[None, :, :]
+        d2 = dot2(off, off)  # (K, F)
         good = jnp.all(d2 >= (radius[k] + fixed_room[None, :]) ** 2, axis=1)
         for j in range(k):
-            d2 = jnp.sum((c - pos[j]) ** 2, -1)
+            d2 = dot2(c - pos[j], c - pos[j])
             good &= (d2 >= (radius[k] + radius[j] + gap) ** 2) | ~ok[j]
         pos.append(first_true(good, c))
         ok.append(jnp.any(good) & active[k])
