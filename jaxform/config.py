@@ -13,6 +13,7 @@ from typing import Any, Callable, Dict, Tuple, Type
 import yaml
 
 from .env.params import EnvParams, ParamsError, check_env_params
+from .safety.params import FilterParams, check_filter_params
 
 ConfigError = ParamsError  # one error type for every bad key, in files, overrides and params
 
@@ -63,6 +64,7 @@ def build(cls: Type, values: Dict[str, Any], section: str):
 # Section name -> (dataclass, checker). Later issues add filter/agent/train sections here.
 SECTIONS: Dict[str, Tuple[Type, Callable]] = {
     "env": (EnvParams, lambda p: check_env_params(p, "env.")),
+    "filter": (FilterParams, lambda p: check_filter_params(p, "filter.")),
 }
 
 

@@ -1,0 +1,56 @@
+"""Safety-filter constants (paper III-C, eq. mpc; weights from the authors' code)."""
+
+from __future__ import annotations
+
+from typing import Tuple
+
+from flax import struct
+
+from ..env.params import ParamsError
+
+MODES = ("paper", "certified", "off")
+
+
+@struct.dataclass
+class FilterParams:
+    mode: str = struct.field(pytree_node=False, default="paper")  # paper | certified | off
+    horizon: int = struct.field(pytree_node=False, default=20)  # T steps
+    iterations: int = struct.field(pytree_node=False, default=20)  # K projected-gradient steps
+    starts: int = struct.field(pytree_node=False, default=1)  # 2: also start from a_RL held over T
+    dt: float = 0.1
+    r0: Tuple[float, float] = struct.field(pytree_node=False, default=(10.0, 10.0))  # deviation from a_RL
+    r: Tuple[float, float] = struct.field(pytree_node=False, default=(0.001, 0.001))  # later controls
+    d: float = 4.0  # closeness weight D
+    exp_scale: float = 10.0  # the x10 inside e^(-10 d)
+    v_min: float = 0.0
+    v_max: float = 0.75
+    w_max: float = 0.75
+    state_box: float = 4.65  # |x|, |y| bound, as an exterior quadratic penalty
+    box_weight: float = 1000.0
+    step: float = 0.5  # preconditioned step size (1 = Newton on the diagonal model)
+    changed_tol: float = 1e-3  # |a_safe - a_RL| above this counts as an intervention
+    # certified fallback
+    collision_dist: float = 0.15
+    robot_speed: float = 0.75  # bound on any other robot's speed
+    dynamic_speed: float = 0.3  # bound on any dynamic obstacle's speed
+    body_radius: float = 0.105  # smallest body the lidar must resolve (see docs/safety.md)
+
+
+def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParams:
+    def req(ok, key, reason):
+        if not ok:
+            raise ParamsError(prefix + key, reason)
+
+    req(p.mode in MODES, "mode", f"must be one of {MODES}, got {p.mode!r}")
+    req(p.horizon >= 1, "horizon", "must be at least 1")
+    req(p.iterations >= 1, "iterations", "must be at least 1")
+    req(p.starts in (1, 2), "starts", "must be 1 (warm start) or 2 (warm start and a_RL held)")
+    req(p.dt > 0, "dt", "must be positive")
+    req(len(p.r0) == 2 and min(p.r0) > 0, "r0", "two positive weights (v, w)")
+    req(len(p.r) == 2 and min(p.r) >= 0, "r", "two non-negative weights (v, w)")
+    req(p.d >= 0, "d", "must be non-negative")
+    req(p.v_min <= p.v_max, "v_min", "must not exceed v_max")
+    req(p.w_max > 0, "w_max", "must be positive")
+    req(0 < p.step <= 1.0, "step", "must be in (0, 1]")
+    req(p.state_box > 0, "state_box", "must be positive")
+    return p

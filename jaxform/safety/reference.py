@@ -1,0 +1,65 @@
+"""The exact reference: the same NMPC in casadi, multiple shooting, solved by IPOPT.
+
+Slow (milliseconds per solve) and host-side; it exists to test the JAX filter against.
+The state box is a hard constraint here, the JAX filter's exterior penalty approximates it.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from .params import FilterParams
+
+
+class IpoptFilter:
+    def __init__(self, p: FilterParams, tol: float = 1e-10):
+        t = p.horizon
+        opti = ca.Opti()
+        x = opti.variable(3, t + 1)
+        u = opti.variable(2, t)
+        x0 = opti.parameter(3)
+        a_rl = opti.parameter(2)
+        pts = opti.parameter(2, 3)
+        j = p.r0[0] * (a_rl[0] - u[0, 0]) ** 2 + p.r0[1] * (a_rl[1] - u[1, 0]) ** 2
+        for k in range(1, t):
+            j += p.r[0] * u[0, k] ** 2 + p.r[1] * u[1, k] ** 2
+        for k in range(t + 1):
+            for m in range(3):
+                d = ca.sqrt((x[0, k] - pts[0, m]) ** 2 + (x[1, k] - pts[1, m]) ** 2 + 1e-12)
+                j += p.d * ca.exp(-2.0 * p.exp_scale * d)
+        opti.minimize(j)
+        opti.subject_to(x[:, 0] == x0)
+        for k in range(t):
+            opti.subject_to(x[0, k + 1] == x[0, k] + u[0, k] * ca.cos(x[2, k]) * p.dt)
+            opti.subject_to(x[1, k + 1] == x[1, k] + u[0, k] * ca.sin(x[2, k]) * p.dt)
+            opti.subject_to(x[2, k + 1] == x[2, k] + u[1, k] * p.dt)
+        opti.subject_to(opti.bounded(p.v_min, u[0, :], p.v_max))
+        opti.subject_to(opti.bounded(-p.w_max, u[1, :], p.w_max))
+        opti.subject_to(opti.bounded(-p.state_box, x[0:2, 1:], p.state_box))
+        opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "tol": tol, "max_iter": 500,
+                                                      "sb": "yes"})
+        self.opti, self.x, self.u, self.x0, self.a_rl, self.pts, self.j = opti, x, u, x0, a_rl, pts, j
+        self.p = p
+
+    def solve(self, x0, a_rl, points, warm_u=None):
+        """points (3, 2). Returns (controls (T, 2), cost, success)."""
+        o = self.opti
+        o.set_value(self.x0, np.asarray(x0, float))
+        o.set_value(self.a_rl, np.asarray(a_rl, float))
+        o.set_value(self.pts, np.asarray(points, float).T)
+        t = self.p.horizon
+        wu = np.zeros((t, 2)) if warm_u is None else np.asarray(warm_u, float)
+        o.set_initial(self.u, wu.T)
+        # Initial states consistent with the initial controls.
+        xs = [np.asarray(x0, float)]
+        for k in range(t):
+            th = xs[-1][2]
+            xs.append(xs[-1] + self.p.dt * np.array([wu[k, 0] * np.cos(th), wu[k, 0] * np.sin(th), wu[k, 1]]))
+        o.set_initial(self.x, np.stack(xs, 1))
+        try:
+            sol = o.solve()
+            return np.asarray(sol.value(self.u)).T.reshape(t, 2), float(sol.value(self.j)), True
+        except RuntimeError:
+            dbg = o.debug
+            return np.asarray(dbg.value(self.u)).T.reshape(t, 2), float(dbg.value(self.j)), False

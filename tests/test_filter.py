@@ -1,0 +1,118 @@
+"""The JAX safety filter: model, cost and gradient by hand, and against casadi/IPOPT."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxform import config, env
+from jaxform.safety import FilterParams, check_filter_params, cost, nmpc_filter, rollout, shift, solve
+from jaxform.safety.reference import IpoptFilter
+
+P = FilterParams()
+
+
+def random_instances(n, seed=0):
+    rng = np.random.default_rng(seed)
+    x0 = np.stack([rng.uniform(-4, 4, n), rng.uniform(-4, 4, n), rng.uniform(-np.pi, np.pi, n)], 1)
+    ang = rng.uniform(-np.pi, np.pi, (n, 3))
+    dist = rng.uniform(0.2, 1.2, (n, 3))
+    pts = x0[:, None, :2] + dist[..., None] * np.stack([np.cos(ang), np.sin(ang)], -1)
+    a_rl = np.stack([rng.uniform(0, 0.75, n), rng.uniform(-0.75, 0.75, n)], 1)
+    return x0, pts, a_rl
+
+
+def test_rollout_matches_env_dynamics():
+    a = jax.random.uniform(jax.random.PRNGKey(0), (20, 2), minval=jnp.array([0, -0.75]), maxval=jnp.array([0.75, 0.75]))
+    x0 = jnp.array([1.0, -2.0, 3.0])
+    xs = rollout(x0, a, 0.1)
+    x = x0
+    for k in range(20):
+        x = env.unicycle(x, a[k], 0.1)
+        np.testing.assert_allclose(np.asarray(xs[k + 1]), np.asarray(x), atol=1e-5)
+
+
+def test_cost_by_hand():
+    a = jnp.zeros((20, 2)).at[0].set(jnp.array([0.5, 0.0])).at[3].set(jnp.array([0.2, 0.1]))
+    x0 = jnp.array([0.0, 0.0, 0.0])
+    pts = jnp.array([[1.0, 0.0], [0.0, 1.0], [-0.5, 0.0]])
+    a_rl = jnp.array([0.6, 0.3])
+    xs = np.asarray(rollout(x0, a, 0.1))
+    close = sum(4.0 * np.exp(-20.0 * np.linalg.norm(xs[:, :2] - q, axis=1)).sum() for q in np.asarray(pts))
+    want = 10 * 0.1 ** 2 + 10 * 0.3 ** 2 + 0.001 * (0.2 ** 2 + 0.1 ** 2) + close
+    assert float(cost(a, x0, a_rl, pts, P)) == pytest.approx(want, rel=1e-5)
+
+
+def test_gradient_matches_finite_differences():
+    x0, pts, a_rl = (jnp.asarray(v[0], jnp.float64) for v in random_instances(1, seed=3))
+    with jax.enable_x64(True):
+        x0, pts, a_rl = jnp.asarray(x0, jnp.float64), jnp.asarray(pts, jnp.float64), jnp.asarray(a_rl, jnp.float64)
+        a = jax.random.uniform(jax.random.PRNGKey(1), (20, 2), jnp.float64, minval=0.05, maxval=0.5)
+        g = np.asarray(jax.grad(cost)(a, x0, a_rl, pts, P))
+        eps = 1e-6
+        for k, i in [(0, 0), (0, 1), (5, 0), (12, 1), (19, 0)]:
+            e = jnp.zeros_like(a).at[k, i].set(eps)
+            fd = (cost(a + e, x0, a_rl, pts, P) - cost(a - e, x0, a_rl, pts, P)) / (2 * eps)
+            assert g[k, i] == pytest.approx(float(fd), rel=1e-5, abs=1e-8)
+
+
+def test_filter_interface_jit_vmap_and_info():
+    x0, pts, a_rl = random_instances(16)
+    f = jax.jit(jax.vmap(lambda x, n, o, a, w: nmpc_filter(P, x, n, o, a, w)))
+    a_safe, warm, info = f(x0, pts[:, :2], pts[:, 2], a_rl, jnp.zeros((16, 20, 2)))
+    assert a_safe.shape == (16, 2) and warm.shape == (16, 20, 2) and info["horizon"].shape == (16, 21, 2)
+    lo, hi = np.array([0, -0.75]), np.array([0.75, 0.75])
+    assert np.all(np.asarray(a_safe) >= lo - 1e-7) and np.all(np.asarray(a_safe) <= hi + 1e-7)
+    np.testing.assert_allclose(np.asarray(info["delta"]), np.abs(np.asarray(a_safe) - a_rl), atol=1e-6)
+    assert np.all(np.asarray(info["changed"]) == (np.asarray(info["delta"]).max(1) > P.changed_tol))
+    for leaf in jax.tree.leaves((a_safe, warm, info)):
+        assert np.all(np.isfinite(np.asarray(leaf, np.float64)))
+    np.testing.assert_allclose(np.asarray(shift(jnp.arange(6.0).reshape(3, 2))), [[2, 3], [4, 5], [4, 5]])
+
+
+def test_far_from_everything_the_filter_passes_the_action_through():
+    x0 = jnp.array([0.0, 0.0, 0.0])
+    pts = jnp.array([[3.0, 3.0], [-3.0, 3.0], [3.0, -3.0]])
+    a_rl = jnp.array([0.5, 0.2])
+    a_safe, _, info = nmpc_filter(P, x0, pts[:2], pts[2], a_rl, jnp.zeros((20, 2)))
+    np.testing.assert_allclose(np.asarray(a_safe), np.asarray(a_rl), atol=1e-4)
+    assert not bool(info["changed"])
+
+
+def test_filter_slows_down_before_an_obstacle_ahead():
+    x0 = jnp.array([0.0, 0.0, 0.0])
+    pts = jnp.array([[0.0, 3.0], [0.0, -3.0], [0.2, 0.0]])  # obstacle point 0.2 m ahead
+    a_safe, _, info = nmpc_filter(P, x0, pts[:2], pts[2], jnp.array([0.75, 0.0]), jnp.zeros((20, 2)))
+    assert float(a_safe[0]) < 0.75 - 0.05 and bool(info["changed"])
+
+
+def test_against_ipopt():
+    """Costs and first actions against IPOPT (the better of a cold and a JAX-initialised start)."""
+    n = 60
+    x0, pts, a_rl = random_instances(n, seed=11)
+    solve_b = jax.jit(jax.vmap(lambda x, a, q, w: solve(x, a, q, w, P)))
+    a_cold, _, _ = solve_b(x0, a_rl, pts, jnp.zeros((n, 20, 2)))
+    # Warm-started case: apply the first action, shift, solve again at the next state.
+    x1 = np.asarray(jax.vmap(env.unicycle, (0, 0, None))(jnp.asarray(x0, jnp.float32), a_cold[:, 0], 0.1))
+    warm = jax.vmap(shift)(a_cold)
+    a_jax, j_jax, res = solve_b(x1, a_rl, pts, warm)
+    ref = IpoptFilter(P)
+    gaps, agree = [], []
+    for i in range(n):
+        u1, j1, ok1 = ref.solve(x1[i], a_rl[i], pts[i])
+        u2, j2, ok2 = ref.solve(x1[i], a_rl[i], pts[i], warm_u=np.asarray(a_jax[i]))
+        assert ok1 or ok2
+        j_best, u_best = (j1, u1) if (ok1 and (j1 <= j2 or not ok2)) else (j2, u2)
+        gaps.append((float(j_jax[i]) - j_best) / max(abs(j_best), 1e-3))
+        agree.append(np.all(np.abs(np.asarray(a_jax[i, 0]) - u_best[0]) <= 0.02 * np.array([0.75, 1.5])))
+    gaps = np.array(gaps)
+    assert np.median(gaps) <= 1e-4
+    assert np.mean(agree) >= 0.9
+
+
+def test_filter_config_errors_name_the_key():
+    with pytest.raises(config.ConfigError, match="filter.mode"):
+        check_filter_params(FilterParams(mode="magic"))
+    with pytest.raises(config.ConfigError, match="filter.iterations: expected an integer"):
+        config.load_dict({"filter": {"iterations": 2.5}})
+    assert config.load_dict({}, ["filter.iterations=10"])["filter"].iterations == 10
