@@ -116,3 +116,23 @@ def test_filter_config_errors_name_the_key():
     with pytest.raises(config.ConfigError, match="filter.iterations: expected an integer"):
         config.load_dict({"filter": {"iterations": 2.5}})
     assert config.load_dict({}, ["filter.iterations=10"])["filter"].iterations == 10
+
+
+def test_shield_uses_what_the_robot_perceives(state_factory):
+    from jaxform.env.observation import observe, scan
+    from jaxform.safety.shield import filter_actions, perceived_points
+
+    p = env.EnvParams(n_robots=3, n_static_max=1)
+    pose = np.array([[0.0, 0.0, 0.3], [1.0, 0.0, -1.0], [0.0, 1.2, 2.0]])
+    s = state_factory(p, pose, circles=[(-0.8, 0.0, 0.2)])
+    obs, _ = observe(s, p, scan(s, p))
+    nbrs, obstacle = perceived_points(obs, s.pose, p)
+    np.testing.assert_allclose(np.asarray(nbrs[0]), pose[[2, 1], :2], atol=1e-5)
+    # Robot 0's nearest scan hit lies on the cylinder's surface (0.6 m away, along a ray).
+    assert np.linalg.norm(np.asarray(obstacle[0]) - [-0.8, 0.0]) == pytest.approx(0.2, abs=0.02)
+    a_rl = jnp.full((3, 2), 0.4)
+    off = FilterParams(mode="off")
+    a, _, info = filter_actions(off, p, s.pose, obs, a_rl, jnp.zeros((3, 20, 2)))
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(a_rl))
+    a, warm, info = filter_actions(P, p, s.pose, obs, a_rl, jnp.zeros((3, 20, 2)))
+    assert a.shape == (3, 2) and warm.shape == (3, 20, 2)

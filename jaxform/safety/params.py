@@ -8,12 +8,12 @@ from flax import struct
 
 from ..env.params import ParamsError
 
-MODES = ("paper", "certified", "off")
+MODES = ("paper", "off")  # "certified" (the fallback of docs/safety.md) is not built yet
 
 
 @struct.dataclass
 class FilterParams:
-    mode: str = struct.field(pytree_node=False, default="paper")  # paper | certified | off
+    mode: str = struct.field(pytree_node=False, default="paper")  # paper | off
     horizon: int = struct.field(pytree_node=False, default=20)  # T steps
     iterations: int = struct.field(pytree_node=False, default=20)  # K projected-gradient steps
     starts: int = struct.field(pytree_node=False, default=1)  # 2: also start from a_RL held over T
@@ -29,11 +29,6 @@ class FilterParams:
     box_weight: float = 1000.0
     step: float = 0.5  # preconditioned step size (1 = Newton on the diagonal model)
     changed_tol: float = 1e-3  # |a_safe - a_RL| above this counts as an intervention
-    # certified fallback
-    collision_dist: float = 0.15
-    robot_speed: float = 0.75  # bound on any other robot's speed
-    dynamic_speed: float = 0.3  # bound on any dynamic obstacle's speed
-    body_radius: float = 0.105  # smallest body the lidar must resolve (see docs/safety.md)
 
 
 def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParams:
@@ -41,6 +36,7 @@ def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParam
         if not ok:
             raise ParamsError(prefix + key, reason)
 
+    req(p.mode != "certified", "mode", "the certified fallback is not implemented yet; use paper or off")
     req(p.mode in MODES, "mode", f"must be one of {MODES}, got {p.mode!r}")
     req(p.horizon >= 1, "horizon", "must be at least 1")
     req(p.iterations >= 1, "iterations", "must be at least 1")

@@ -1,0 +1,138 @@
+"""Safety-filter speed and quality, IPOPT in the same run, and env + filter throughput.
+
+    python benchmarks/filter.py [--batches 1 64 1024 4096] [--iterations 10 20 50] [--quality 100]
+
+- us per robot-solve at each batch and K (T = 20), cold (zero start) and warm (shifted previous
+  solution); the batch is sharded over the CPU cores.
+- quality against IPOPT on random instances, warm-started: median and p95 relative cost gap
+  (against the better of a cold IPOPT start and one from the JAX solution) and the fraction of
+  first actions within 2% of the control range; IPOPT's own time per solve.
+- interventions of the paper's filter when every clearance exceeds 0.5 m.
+- env + filter robot-steps/s at batch 4096 in stage 2 (random actions, all through the filter).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from common import setup_host_devices, write_results  # noqa: E402
+
+
+def instances(n, seed, min_dist=0.2):
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    x0 = np.stack([rng.uniform(-4, 4, n), rng.uniform(-4, 4, n), rng.uniform(-np.pi, np.pi, n)], 1)
+    ang = rng.uniform(-np.pi, np.pi, (n, 3))
+    dist = rng.uniform(min_dist, min_dist + 1.0, (n, 3))
+    pts = x0[:, None, :2] + dist[..., None] * np.stack([np.cos(ang), np.sin(ang)], -1)
+    a_rl = np.stack([rng.uniform(0, 0.75, n), rng.uniform(-0.75, 0.75, n)], 1)
+    return x0.astype("float32"), pts.astype("float32"), a_rl.astype("float32")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--batches", type=int, nargs="+", default=[1, 64, 1024, 4096])
+    ap.add_argument("--iterations", type=int, nargs="+", default=[10, 20, 50])
+    ap.add_argument("--quality", type=int, default=100, help="instances compared with IPOPT per K")
+    ap.add_argument("--devices", type=int, default=os.cpu_count())
+    args = ap.parse_args()
+    setup_host_devices(args.devices)
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    from jaxform import env
+    from jaxform.safety import FilterParams, shift, solve
+    from jaxform.safety.reference import IpoptFilter
+    from jaxform.safety.shield import filter_actions
+
+    shard = NamedSharding(Mesh(jax.devices(), ("b",)), PartitionSpec("b"))
+    records = []
+    for k in args.iterations:
+        fp = FilterParams(iterations=k)
+        f = jax.jit(jax.vmap(lambda x, a, q, w: solve(x, a, q, w, fp)))
+        # Quality, warm-started: solve cold, apply a_0, shift, solve at the next state.
+        x0, pts, a_rl = instances(args.quality, seed=k)
+        a_cold, _, _ = f(x0, a_rl, pts, jnp.zeros((args.quality, fp.horizon, 2)))
+        x1 = np.asarray(jax.vmap(env.unicycle, (0, 0, None))(jnp.asarray(x0), a_cold[:, 0], fp.dt))
+        a_jax, j_jax, _ = f(x1, a_rl, pts, jax.vmap(shift)(a_cold))
+        ref = IpoptFilter(fp)
+        gaps, agree, t_ipopt = [], [], []
+        for i in range(args.quality):
+            t0 = time.perf_counter()
+            u1, j1, ok1 = ref.solve(x1[i], a_rl[i], pts[i])
+            t_ipopt.append(time.perf_counter() - t0)
+            u2, j2, ok2 = ref.solve(x1[i], a_rl[i], pts[i], warm_u=np.asarray(a_jax[i]))
+            j_best, u_best = (j1, u1) if (ok1 and (j1 <= j2 or not ok2)) else (j2, u2)
+            gaps.append((float(j_jax[i]) - j_best) / max(abs(j_best), 1e-3))
+            agree.append(bool(np.all(np.abs(np.asarray(a_jax[i, 0]) - u_best[0]) <= 0.02 * np.array([0.75, 1.5]))))
+        quality = {"median_gap": float(np.median(gaps)), "p95_gap": float(np.percentile(gaps, 95)),
+                   "first_action_agree": float(np.mean(agree))}
+        ipopt_us = 1e6 * float(np.median(t_ipopt))
+        print(f"K={k:3d}: median gap {quality['median_gap']:.2e}  p95 gap {quality['p95_gap']:.2e}  "
+              f"first action within 2%: {quality['first_action_agree']:.1%}  (IPOPT {ipopt_us / 1e3:.1f} ms/solve)")
+        for b in args.batches:
+            xb, pb, ab = instances(b, seed=b)
+            for warm in (False, True):
+                w = jax.vmap(shift)(f(xb, ab, pb, jnp.zeros((b, fp.horizon, 2)))[0]) if warm else jnp.zeros((b, fp.horizon, 2))
+                inputs = (xb, ab, pb, w)
+                if b % len(jax.devices()) == 0:
+                    inputs = jax.device_put(inputs, shard)
+                jax.block_until_ready(f(*inputs))
+                reps = max(3, int(2000 / b))
+                t0 = time.perf_counter()
+                for _ in range(reps):
+                    out = f(*inputs)
+                jax.block_until_ready(out)
+                us = (time.perf_counter() - t0) / reps / b * 1e6
+                records.append({"batch": b, "horizon": fp.horizon, "iterations": k, "warm": warm, "us_per_solve": us,
+                                "ipopt_us_per_solve": ipopt_us, **quality})
+                print(f"  batch {b:5d} {'warm' if warm else 'cold'}: {us:8.2f} us per robot-solve")
+
+    # Interventions far from everything: all three points beyond 0.5 m.
+    fp = FilterParams()
+    x0, pts, a_rl = instances(4096, seed=5, min_dist=0.5)
+    f = jax.jit(jax.vmap(lambda x, a, q, w: solve(x, a, q, w, fp)))
+    a, _, _ = f(x0, a_rl, pts, jnp.zeros((4096, fp.horizon, 2)))
+    delta = np.abs(np.asarray(a[:, 0]) - a_rl).max(1)
+    far = {"clearance_m": 0.5, "intervention_rate": float(np.mean(delta > fp.changed_tol)),
+           "mean_abs_change": float(delta.mean()), "max_abs_change": float(delta.max())}
+    print(f"clearances > 0.5 m: the filter changes {far['intervention_rate']:.1%} of actions, "
+          f"by {far['mean_abs_change']:.2e} on average, at most {far['max_abs_change']:.2e}")
+
+    # Env + filter, stage 2, batch 4096.
+    p = env.check_env_params(env.EnvParams(n_robots=3, n_static_min=3, n_static_max=3))
+    b, steps = 4096, 50
+    obs, state = jax.jit(jax.vmap(env.reset, (0, None)), static_argnums=1)(jax.random.split(jax.random.PRNGKey(0), b), p)
+    warm = jnp.zeros((b, 3, fp.horizon, 2))
+    carry = jax.device_put((obs, state, warm), shard)
+    lo, hi = jnp.array([0.0, -0.75]), jnp.array([0.75, 0.75])
+
+    def body(c, key):
+        obs, state, warm = c
+        k_a, k_s = jax.random.split(key)
+        a_rl = jax.random.uniform(k_a, (b, 3, 2), minval=lo, maxval=hi)
+        a_safe, warm, _ = jax.vmap(lambda s, o, a, w: filter_actions(fp, p, s.pose, o, a, w))(state, obs, a_rl, warm)
+        obs, state, r, term, trunc, _ = jax.vmap(env.step, (0, 0, 0, None, 0))(jax.random.split(k_s, b), state, a_safe, p, a_rl)
+        done = term | trunc
+        warm = jnp.where(done[:, None, None, None], 0.0, warm)
+        return (obs, state, warm), jnp.sum(r)
+
+    run = jax.jit(lambda c, key: jax.lax.scan(body, c, jax.random.split(key, steps)))
+    jax.block_until_ready(run(carry, jax.random.PRNGKey(1)))
+    t0 = time.perf_counter()
+    jax.block_until_ready(run(carry, jax.random.PRNGKey(2)))
+    rs = b * steps * 3 / (time.perf_counter() - t0)
+    print(f"env + filter, stage 2, batch {b}: {rs:,.0f} robot-steps/s")
+    records.append({"env_filter_robot_steps_per_s": rs, "batch": b, "iterations": fp.iterations, "horizon": fp.horizon})
+    write_results("filter", records, {"interventions_far": far})
+
+
+if __name__ == "__main__":
+    main()
