@@ -15,7 +15,7 @@ import jax.numpy as jnp
 
 from . import scenarios
 from .draws import Draws
-from .geometry import point_arena_dist, point_circle_dist, point_segment_dist, safe_norm, wrap_angle
+from .geometry import point_arena_dist, point_circle_dist, safe_norm, wrap_angle
 from .observation import centroid, neighbours, observe, scan
 from .params import EnvParams
 from .state import EnvState, Obstacles
@@ -50,13 +50,7 @@ def clearances(state: EnvState, p: EnvParams) -> dict:
     wall = jax.vmap(point_arena_dist, (0, None))(xy, p.arena_half)
 
     def obstacle(q):
-        d = jnp.inf
-        if o.circle_pos.shape[0]:
-            d = jnp.minimum(d, jnp.min(jax.vmap(point_circle_dist, (None, 0, 0, 0))(
-                q, o.circle_pos, o.circle_r, o.circle_mask)))
-        if o.seg_a.shape[0]:
-            d = jnp.minimum(d, jnp.min(jax.vmap(point_segment_dist, (None, 0, 0, 0))(
-                q, o.seg_a, o.seg_b, o.seg_mask)))
+        d = scenarios.static_clearance(q, o)
         if o.dyn_pos.shape[0]:
             d = jnp.minimum(d, jnp.min(jax.vmap(point_circle_dist, (None, 0, 0, 0))(
                 q, o.dyn_pos, o.dyn_r, o.dyn_mask)))
