@@ -18,7 +18,7 @@ from .draws import Draws
 from .geometry import point_arena_dist, point_circle_dist, safe_norm, wrap_angle
 from .observation import centroid, neighbours, observe, scan
 from .params import EnvParams
-from .state import EnvState, Obstacles
+from .state import EnvState
 
 REWARD_TERMS = ("r_goal", "r_collision", "r_formation", "r_centroid", "r_filter", "r_obstacle")
 
