@@ -44,7 +44,7 @@ def test_cost_by_hand():
 
 
 def test_gradient_matches_finite_differences():
-    x0, pts, a_rl = (jnp.asarray(v[0], jnp.float64) for v in random_instances(1, seed=3))
+    x0, pts, a_rl = (v[0] for v in random_instances(1, seed=3))
     with jax.enable_x64(True):
         x0, pts, a_rl = jnp.asarray(x0, jnp.float64), jnp.asarray(pts, jnp.float64), jnp.asarray(a_rl, jnp.float64)
         a = jax.random.uniform(jax.random.PRNGKey(1), (20, 2), jnp.float64, minval=0.05, maxval=0.5)
