@@ -14,6 +14,7 @@ import yaml
 
 from .env.params import EnvParams, ParamsError, check_env_params
 from .safety.params import FilterParams, check_filter_params
+from .train_config import AgentConfig, TrainConfig, check_agent, check_train
 
 ConfigError = ParamsError  # one error type for every bad key, in files, overrides and params
 
@@ -61,10 +62,12 @@ def build(cls: Type, values: Dict[str, Any], section: str):
     return cls(**kwargs)
 
 
-# Section name -> (dataclass, checker). Later issues add filter/agent/train sections here.
+# Section name -> (dataclass, checker).
 SECTIONS: Dict[str, Tuple[Type, Callable]] = {
     "env": (EnvParams, lambda p: check_env_params(p, "env.")),
     "filter": (FilterParams, lambda p: check_filter_params(p, "filter.")),
+    "agent": (AgentConfig, check_agent),
+    "train": (TrainConfig, check_train),
 }
 
 

@@ -61,6 +61,7 @@ class EnvParams:
     box_side_max: float = 0.6
     wall_len_min: float = 1.0
     wall_len_max: float = 2.0
+    wall_thickness: float = 0.22  # at least twice the body radius (docs/safety.md)
     n_dynamic_min: int = 0
     dynamic_r_min: float = 0.15
     dynamic_r_max: float = 0.25
@@ -96,7 +97,7 @@ class EnvParams:
 
     @property
     def n_segments(self) -> int:
-        return 4 * self.n_boxes + self.n_walls
+        return 4 * (self.n_boxes + self.n_walls)
 
 
 class ParamsError(ValueError):
@@ -133,7 +134,7 @@ def check_env_params(p: EnvParams, prefix: str = "env.") -> EnvParams:
         "d_ref_choices", "every d_ref must exceed the collision distance between two robots")
     req(p.reset_candidates >= 4, "reset_candidates", "needs at least 4 candidates")
     for key in ("dt", "robot_radius", "collision_dist", "arena_half", "goal_half", "lidar_max", "goal_radius",
-                "v_max", "w_max", "cylinder_r_min", "box_side_min", "wall_len_min", "dynamic_r_min"):
+                "v_max", "w_max", "cylinder_r_min", "box_side_min", "wall_len_min", "dynamic_r_min", "wall_thickness"):
         req(float(getattr(p, key)) > 0, key, "must be positive")
     req(p.collision_dist >= p.robot_radius, "collision_dist", "must be at least the body radius")
     req(p.goal_half + 1.0 <= p.arena_half, "goal_half", "targets must leave 1 m to the walls")

@@ -225,10 +225,9 @@ def _place(u: Draws, radius, half, active, fixed_pos, fixed_room, gap, n_cand):
     return jnp.stack(pos), jnp.stack(ok)
 
 
-def _box_segments(c, side, phi):
-    """(4, 2) start and end corners of a square's sides."""
-    h = side / 2.0
-    corners = jnp.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]]) * h
+def _rect_segments(c, length, width, phi):
+    """(4, 2) start and end corners of a rectangle's sides (length along phi)."""
+    corners = jnp.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]]) * jnp.stack([length, width]) / 2.0
     a = c + _rotate(corners, phi)
     return a, jnp.roll(a, -1, axis=0)
 
@@ -250,7 +249,8 @@ def sample_obstacles(u: Draws, p: EnvParams, robots_xy, targets, d_ref) -> Obsta
     side = p.box_side_min + size * (p.box_side_max - p.box_side_min)
     length = p.wall_len_min + size * (p.wall_len_max - p.wall_len_min)
     phi = u.uniform((n,), 0.0, jnp.pi)
-    bound = jnp.select([kinds == 0, kinds == 1], [cyl_r, side / jnp.sqrt(2.0)], length / 2.0)
+    bound = jnp.select([kinds == 0, kinds == 1], [cyl_r, side / jnp.sqrt(2.0)],
+                       jnp.hypot(length, p.wall_thickness) / 2.0)
     half = p.arena_half - bound - p.passage
     pos, ok = _place(u, bound, half, jnp.arange(n) < n_active, fixed_pos, fixed_room, p.passage,
                      p.reset_candidates)
@@ -260,15 +260,15 @@ def sample_obstacles(u: Draws, p: EnvParams, robots_xy, targets, d_ref) -> Obsta
     seg_a = jnp.zeros((0, 2))
     seg_b = jnp.zeros((0, 2))
     seg_mask = jnp.zeros((0,), bool)
-    if p.n_boxes:
-        a, b = jax.vmap(_box_segments)(pos, side, phi)  # (n, 4, 2)
-        seg_a, seg_b = a.reshape(-1, 2), b.reshape(-1, 2)
-        seg_mask = jnp.repeat(sel(1, True), 4)
-    if p.n_walls:
-        e = 0.5 * length[:, None] * jnp.stack([jnp.cos(phi), jnp.sin(phi)], -1)
-        seg_a = jnp.concatenate([seg_a, pos - e], 0)
-        seg_b = jnp.concatenate([seg_b, pos + e], 0)
-        seg_mask = jnp.concatenate([seg_mask, sel(2, True)], 0)
+    # Boxes and wall sections are rectangles, four segments each; wall sections have a thickness
+    # (real walls do, and the certified filter's proof needs bodies a ray cannot miss).
+    for kind_id, want, length_, width_ in ((1, p.n_boxes, side, side),
+                                           (2, p.n_walls, length, jnp.full_like(length, p.wall_thickness))):
+        if want:
+            a, b = jax.vmap(_rect_segments)(pos, length_, width_, phi)  # (n, 4, 2)
+            seg_a = jnp.concatenate([seg_a, a.reshape(-1, 2)], 0)
+            seg_b = jnp.concatenate([seg_b, b.reshape(-1, 2)], 0)
+            seg_mask = jnp.concatenate([seg_mask, jnp.repeat(sel(kind_id, True), 4)], 0)
 
     # Dynamic: discs that start well clear (1 m) of the robots, moving in a random direction.
     m = p.n_dynamic_max

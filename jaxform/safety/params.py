@@ -8,12 +8,12 @@ from flax import struct
 
 from ..env.params import ParamsError
 
-MODES = ("paper", "off")  # "certified" (the fallback of docs/safety.md) is not built yet
+MODES = ("paper", "certified", "off")
 
 
 @struct.dataclass
 class FilterParams:
-    mode: str = struct.field(pytree_node=False, default="paper")  # paper | off
+    mode: str = struct.field(pytree_node=False, default="paper")  # paper | certified | off
     horizon: int = struct.field(pytree_node=False, default=20)  # T steps
     iterations: int = struct.field(pytree_node=False, default=20)  # K projected-gradient steps
     starts: int = struct.field(pytree_node=False, default=1)  # 2: also start from a_RL held over T
@@ -29,6 +29,12 @@ class FilterParams:
     box_weight: float = 1000.0
     step: float = 0.5  # preconditioned step size (1 = Newton on the diagonal model)
     changed_tol: float = 1e-3  # |a_safe - a_RL| above this counts as an intervention
+    # --- the certified check (docs/safety.md): assumptions on the world, as bounds ---
+    collision_dist: float = 0.15
+    body_radius: float = 0.105  # every body is a union of discs of this radius (up to corner_margin)
+    corner_margin: float = 0.0435  # (sqrt 2 - 1) body_radius: 90-degree corners of boxes and walls
+    other_speed: float = 0.75  # bound on the speed of any other body (robots 0.75, obstacles 0.3)
+    lidar_min: float = 0.12
 
 
 def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParams:
@@ -36,7 +42,6 @@ def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParam
         if not ok:
             raise ParamsError(prefix + key, reason)
 
-    req(p.mode != "certified", "mode", "the certified fallback is not implemented yet; use paper or off")
     req(p.mode in MODES, "mode", f"must be one of {MODES}, got {p.mode!r}")
     req(p.horizon >= 1, "horizon", "must be at least 1")
     req(p.iterations >= 1, "iterations", "must be at least 1")
@@ -49,4 +54,6 @@ def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParam
     req(p.w_max > 0, "w_max", "must be positive")
     req(0 < p.step <= 1.0, "step", "must be in (0, 1]")
     req(p.state_box > 0, "state_box", "must be positive")
+    req(p.body_radius > 0, "body_radius", "must be positive")
+    req(p.corner_margin >= 0 and p.other_speed >= 0, "corner_margin", "margins must be non-negative")
     return p

@@ -12,6 +12,7 @@ import jax.numpy as jnp
 
 from ..env.observation import column
 from ..env.params import EnvParams
+from .certify import certify
 from .nmpc import nmpc_filter
 from .params import FilterParams
 
@@ -34,4 +35,9 @@ def filter_actions(fp: FilterParams, p: EnvParams, pose, obs, a_rl, warm):
         return a_rl, warm, {"changed": zero > 0, "delta": jnp.zeros_like(a_rl), "cost": zero, "residual": zero,
                             "horizon": jnp.broadcast_to(pose[:, None, :2], (pose.shape[0], fp.horizon + 1, 2))}
     nbrs, obstacle = perceived_points(obs, pose, p)
-    return jax.vmap(lambda x, n, o, a, w: nmpc_filter(fp, x, n, o, a, w))(pose, nbrs, obstacle, a_rl, warm)
+    a_safe, warm, info = jax.vmap(lambda x, n, o, a, w: nmpc_filter(fp, x, n, o, a, w))(pose, nbrs, obstacle, a_rl, warm)
+    if fp.mode == "certified":
+        a_safe, fallback = jax.vmap(lambda a, r: certify(a, r, fp))(a_safe, obs[:, : p.n_rays])
+        delta = jnp.abs(a_safe - a_rl)
+        info = {**info, "fallback": fallback, "delta": delta, "changed": jnp.max(delta, -1) > fp.changed_tol}
+    return a_safe, warm, info

@@ -1,0 +1,58 @@
+"""Closed-loop runs of the certified check against random and adversarial proposals.
+
+Used by the safety test and benchmark: E environments in one scanned program, every robot's
+proposal passed through `certify` (the guarantee does not depend on the NMPC before it).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .. import env
+from ..env.observation import column
+from .certify import certify
+from .params import FilterParams
+
+
+def proposals(kind: str, p: env.EnvParams):
+    """obs (N, D), key -> (N, 2): 'random' uniform actions, 'adversarial' full speed at the nearest
+    obstacle, 'ram' full speed at the i-1 neighbour."""
+    lo, hi = jnp.array([p.v_min, -p.w_max]), jnp.array([p.v_max, p.w_max])
+
+    def steer(obs, col):
+        return jnp.stack([jnp.full(obs.shape[:1], p.v_max), jnp.clip(3.0 * obs[:, column(p, col)], -p.w_max, p.w_max)], -1)
+
+    if kind == "random":
+        return lambda obs, key: jax.random.uniform(key, (p.n_robots, 2), minval=lo, maxval=hi)
+    if kind == "adversarial":
+        return lambda obs, key: steer(obs, "a_obs")
+    if kind == "ram":
+        return lambda obs, key: steer(obs, "a_nbr_prev")
+    raise ValueError(kind)
+
+
+def run(key, p: env.EnvParams, fp: FilterParams, kind: str, n_envs: int, n_steps: int, certified: bool = True):
+    """Returns per-step (T, E) arrays: collisions by kind, dones, and whether a colliding robot was moving."""
+    propose = proposals(kind, p)
+    k_reset, k_run = jax.random.split(key)
+    obs, state = jax.vmap(env.reset, (0, None))(jax.random.split(k_reset, n_envs), p)
+
+    def one(obs, state, key):
+        k_a, k_s = jax.random.split(key)
+        a = propose(obs, k_a)
+        if certified:
+            a, _ = jax.vmap(lambda ai, r: certify(ai, r, fp))(a, obs[:, : p.n_rays])
+        obs2, state2, _, term, trunc, info = env.step(k_s, state, a, p)
+        hit = info["collision_wall"] | info["collision_obstacle"] | info["collision_robot"]
+        return obs2, state2, {"wall": jnp.any(info["collision_wall"]), "obstacle": jnp.any(info["collision_obstacle"]),
+                              "robot": jnp.any(info["collision_robot"]), "done": term | trunc,
+                              "hit_while_moving": jnp.any(hit & (a[:, 0] > 0.0))}
+
+    def body(carry, k):
+        obs, state = carry
+        obs, state, out = jax.vmap(one)(obs, state, jax.random.split(k, n_envs))
+        return (obs, state), out
+
+    _, out = jax.lax.scan(body, (obs, state), jax.random.split(k_run, n_steps))
+    return out

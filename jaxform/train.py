@@ -1,0 +1,295 @@
+"""`python -m jaxform.train`: attention MASAC, the safety filter and the environment as one program.
+
+Top-down, in execution order:
+1. config: the YAML sections env, filter, agent, train (checked before anything compiles);
+2. init: per seed, the learner, an empty replay buffer and E reset environments;
+3. iteration: sample actions -> safety filter -> step the environments -> add to the buffer ->
+   G gradient updates;
+4. segment: `segment` iterations under lax.scan, vmapped over seeds, compiled once per run;
+5. the host loop: run segments, write metrics.csv, checkpoint the full state with orbax.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import sys
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import yaml
+from flax import struct
+
+from . import buffer as rb
+from . import config as cfg_mod
+from . import env
+from .agents import masac
+from .agents.networks import sample_action
+from .safety.params import FilterParams
+from .safety.shield import filter_actions
+from .train_config import TrainConfig
+
+
+@struct.dataclass
+class Episodes:
+    """Running per-environment sums of the current episode, (E,) each."""
+    ret: jax.Array
+    goals: jax.Array
+    form_err: jax.Array
+    length: jax.Array
+    interventions: jax.Array
+    deviation: jax.Array
+
+
+@struct.dataclass
+class TrainState:
+    learner: masac.Learner
+    buffer: rb.Buffer
+    env_state: Any  # EnvState batched over E
+    obs: jax.Array  # (E, N, D)
+    warm: jax.Array  # (E, N, T, 2) filter warm starts
+    episodes: Episodes
+    key: jax.Array
+    iteration: jax.Array
+
+
+def bounds(p: env.EnvParams):
+    return jnp.array([p.v_min, -p.w_max]), jnp.array([p.v_max, p.w_max])
+
+
+def init_state(key, sections) -> TrainState:
+    p, fp, ac, tc = (sections[k] for k in ("env", "filter", "agent", "train"))
+    k_l, k_e, k_run = jax.random.split(key, 3)
+    learner = masac.init(k_l, ac, p.n_robots, env.obs_dim(p))
+    obs, env_state = jax.vmap(env.reset, (0, None))(jax.random.split(k_e, tc.envs), p)
+    n, d = p.n_robots, env.obs_dim(p)
+    example = {"obs": jnp.zeros((n, d)), "action": jnp.zeros((n, 2)), "reward": jnp.zeros((n,)),
+               "next_obs": jnp.zeros((n, d)), "done": jnp.zeros(())}
+    episodes = Episodes(*(jnp.zeros((tc.envs,)) for _ in range(6)))  # distinct buffers (donation)
+    return TrainState(learner, rb.init(example, tc.buffer_size), env_state, obs,
+                      jnp.zeros((tc.envs, n, fp.horizon, 2)), episodes, k_run, jnp.zeros((), jnp.int32))
+
+
+def make_iteration(sections):
+    """One training iteration for one seed: (TrainState) -> (TrainState, metrics)."""
+    p, fp, ac, tc = (sections[k] for k in ("env", "filter", "agent", "train"))
+    lo, hi = bounds(p)
+    actor, _ = masac.networks(ac)
+
+    def iteration(ts: TrainState, _):
+        key, k_act, k_rand, k_step, k_upd = jax.random.split(ts.key, 5)
+        # 1. sample actions: the policy's, or uniform while the buffer warms up
+        out = actor.apply(ts.learner.actor, ts.obs)  # (E, N, 2) x 2
+        a_pi, _ = sample_action(out, k_act, lo, hi)
+        a_rand = jax.random.uniform(k_rand, a_pi.shape, minval=lo, maxval=hi)
+        a_rl = jnp.where(ts.buffer.size < tc.warmup, a_rand, a_pi)
+        # 2. the safety filter, on what each robot perceives
+        a_safe, warm, finfo = jax.vmap(lambda s, o, a, w: filter_actions(fp, p, s.pose, o, a, w))(
+            ts.env_state, ts.obs, a_rl, ts.warm)
+        # 3. step the environments (the reward penalises a_rl's deviation from a_safe)
+        obs2, env_state, reward, term, trunc, info = jax.vmap(env.step, (0, 0, 0, None, 0))(
+            jax.random.split(k_step, tc.envs), ts.env_state, a_safe, p, a_rl)
+        done = term | trunc
+        # 4. store the RL action; the filtered one is the next observation's previous action
+        buf = rb.add(ts.buffer, {"obs": ts.obs, "action": a_rl, "reward": reward, "next_obs": info["final_obs"],
+                                 "done": term.astype(jnp.float32)})
+        # 5. G gradient updates, once the buffer has warmed up
+        ready = buf.size >= jnp.maximum(tc.warmup, ac.batch_size)
+
+        def one_update(learner, k):
+            k_s, k_u = jax.random.split(k)
+            new, m = masac.update(learner, rb.sample(buf, k_s, ac.batch_size), k_u, ac, (lo, hi))
+            return jax.tree.map(lambda a, b: jnp.where(ready, a, b), new, learner), m
+
+        learner, losses = jax.lax.scan(one_update, ts.learner, jax.random.split(k_upd, tc.updates_per_iteration))
+        losses = jax.tree.map(jnp.mean, losses) if tc.updates_per_iteration else {}
+
+        e = ts.episodes
+        e = Episodes(e.ret + jnp.mean(reward, -1), e.goals + info["goal_reached"], e.form_err + info["formation_error"],
+                     e.length + 1, e.interventions + jnp.mean(finfo["changed"], -1), e.deviation + jnp.mean(info["r_filter"], -1))
+        f = done.astype(jnp.float32)
+        metrics = {"episodes": jnp.sum(f), "return": jnp.sum(f * e.ret), "goals": jnp.sum(f * e.goals),
+                   "formation_error": jnp.sum(f * e.form_err / e.length), "length": jnp.sum(f * e.length),
+                   "collisions": jnp.sum(info["collision"].astype(jnp.float32)),
+                   "interventions": jnp.sum(f * e.interventions / e.length),
+                   "deviation_penalty": jnp.sum(f * e.deviation / e.length), **losses}
+        e = jax.tree.map(lambda x: jnp.where(done, 0.0, x), e)
+        warm = jnp.where(done[:, None, None, None], 0.0, warm)
+        ts = TrainState(learner, buf, env_state, obs2, warm, e, key, ts.iteration + 1)
+        return ts, metrics
+
+    return iteration
+
+
+def make_segment(sections, on_progress=None):
+    """`segment` iterations for every seed in one compiled call (donating the state)."""
+    tc = sections["train"]
+    it = jax.vmap(make_iteration(sections))
+
+    def body(ts, _):
+        ts, m = it(ts, None)
+        if on_progress is not None:
+            jax.debug.callback(on_progress, ts.iteration[0], m["episodes"], m["goals"])
+        return ts, m
+
+    def segment(ts):
+        return jax.lax.scan(body, ts, None, length=tc.segment)
+
+    return jax.jit(segment, donate_argnums=0)
+
+
+# --- host side: run directory, metrics, checkpoints ------------------------------------------
+
+COLUMNS = ("iteration", "env_steps", "episodes", "return", "goals_per_episode", "formation_error", "collisions",
+           "interventions", "deviation_penalty", "critic_loss", "actor_loss", "alpha", "wall_s")
+
+
+def write_metrics(run_dir, metrics, tc: TrainConfig, start_iter: int, wall: float, log_every: int):
+    """Append per-seed rows to metrics_seed{s}.csv, one row per log_every iterations."""
+    m = jax.tree.map(np.asarray, metrics)  # (segment, seeds)
+    for s in range(tc.seeds):
+        path = os.path.join(run_dir, f"metrics_seed{s}.csv")
+        new = not os.path.exists(path)
+        with open(path, "a", newline="") as f:
+            w = csv.writer(f)
+            if new:
+                w.writerow(COLUMNS)
+            for a in range(0, tc.segment, log_every):
+                sl = slice(a, a + log_every)
+                ep = m["episodes"][sl, s].sum()
+                per = lambda k: m[k][sl, s].sum() / ep if ep else float("nan")  # noqa: E731
+                loss = lambda k: float(m[k][sl, s].mean()) if k in m else float("nan")  # noqa: E731
+                it = start_iter + a + log_every
+                w.writerow([it, it * tc.envs, int(ep), per("return"), per("goals"), per("formation_error"),
+                            int(m["collisions"][sl, s].sum()), per("interventions"), per("deviation_penalty"),
+                            loss("critic_loss"), loss("actor_loss"), loss("alpha"), round(wall, 2)])
+
+
+def checkpoint_dir(run_dir: str) -> str:
+    return os.path.abspath(os.path.join(run_dir, "checkpoints"))
+
+
+def _flat(tree) -> dict:
+    """{path: leaf} of the non-empty leaves: orbax refuses zero-size arrays (empty obstacle slots)."""
+    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return {jax.tree_util.keystr(k): v for k, v in leaves if np.size(v) > 0}
+
+
+def save(run_dir: str, ts: TrainState):
+    """An orbax checkpoint of the full training state, named by its iteration."""
+    import orbax.checkpoint as ocp
+
+    with ocp.StandardCheckpointer() as ck:
+        ck.save(os.path.join(checkpoint_dir(run_dir), str(int(np.asarray(ts.iteration)[0]))), _flat(ts), force=True)
+
+
+def latest_checkpoint(run_dir: str) -> str | None:
+    d = checkpoint_dir(run_dir)
+    if not os.path.isdir(d):
+        return None
+    steps = sorted(int(x) for x in os.listdir(d) if x.isdigit())
+    return os.path.join(d, str(steps[-1])) if steps else None
+
+
+def restore(path: str, like: TrainState) -> TrainState:
+    """The state saved at `path`, with `like`'s structure (and its empty leaves)."""
+    import orbax.checkpoint as ocp
+
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _flat(like))
+    with ocp.StandardCheckpointer() as ck:
+        saved = ck.restore(path, abstract)
+    paths, treedef = jax.tree_util.tree_flatten_with_path(like)
+    return jax.tree_util.tree_unflatten(treedef, [saved.get(jax.tree_util.keystr(k), v) for k, v in paths])
+
+
+def load_sections(run_dir: str):
+    with open(os.path.join(run_dir, "config.yaml")) as f:
+        return cfg_mod.load_dict(yaml.safe_load(f))
+
+
+def init_seeds(sections) -> TrainState:
+    tc = sections["train"]
+    keys = jax.random.split(jax.random.PRNGKey(tc.seed), tc.seeds)
+    return jax.vmap(lambda k: init_state(k, sections))(keys)
+
+
+def train(sections, run_dir: str, resume: bool = False, progress: bool = True, log_every: int = 0) -> TrainState:
+    """Run (or continue) a training run in run_dir; returns the final state."""
+    tc = sections["train"]
+    os.makedirs(run_dir, exist_ok=True)
+    with open(os.path.join(run_dir, "config.yaml"), "w") as f:
+        yaml.safe_dump(cfg_mod.to_dict(sections), f, sort_keys=False)
+    ts = init_seeds(sections)
+    if tc.init_from:
+        src = latest_checkpoint(tc.init_from)
+        if src is None:
+            raise cfg_mod.ConfigError("train.init_from", f"no checkpoint in {tc.init_from}")
+        prev = restore(src, ts)
+        ts = ts.replace(learner=prev.learner)  # stage 2 starts from stage 1's agents (paper V)
+    if resume:
+        src = latest_checkpoint(run_dir)
+        if src is not None:
+            ts = restore(src, ts)
+    t0 = time.perf_counter()
+    last = [t0, 0]
+
+    def on_progress(it, episodes, goals):
+        it = int(it)
+        if progress and (it % max(tc.segment // 5, 1) == 0):
+            now = time.perf_counter()
+            rate = (it - last[1]) * tc.envs * tc.seeds / max(now - last[0], 1e-9)
+            last[0], last[1] = now, it
+            g = float(np.sum(goals)) / max(float(np.sum(episodes)), 1.0)
+            bar = "#" * int(30 * it / tc.iterations)
+            print(f"\r[{bar:30s}] {it}/{tc.iterations} it  {rate:,.0f} env-steps/s  goals/ep (latest) {g:.2f}",
+                  end="", flush=True)
+
+    segment = make_segment(sections, on_progress)
+    log_every = log_every or max(tc.segment // 5, 1)
+    while int(np.asarray(ts.iteration)[0]) < tc.iterations:
+        start = int(np.asarray(ts.iteration)[0])
+        ts, metrics = segment(ts)
+        write_metrics(run_dir, metrics, tc, start, time.perf_counter() - t0, log_every)
+        save(run_dir, ts)
+    if progress:
+        print()
+    return ts
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m jaxform.train", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--config", default="configs/smoke.yaml")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    ap.add_argument("--resume", metavar="RUN", help="continue the run in this directory")
+    args = ap.parse_args(argv)
+    try:
+        if args.resume:
+            sections = load_sections(args.resume)
+            run_dir = args.resume
+        else:
+            sections = cfg_mod.load(args.config, args.set)
+            tc = sections["train"]
+            name = tc.name or f"{os.path.splitext(os.path.basename(args.config))[0]}-{time.strftime('%Y%m%d-%H%M%S')}"
+            run_dir = os.path.join(tc.out, name)
+    except (cfg_mod.ConfigError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    train(sections, run_dir, resume=bool(args.resume))
+    wall = time.perf_counter() - t0
+    from .evaluate import evaluate_goal
+
+    res = evaluate_goal(run_dir, episodes=sections["train"].eval_episodes)
+    print(f"trained in {wall:.0f} s; single-goal trials: success {res['success']:.1%}, "
+          f"collision {res['collision']:.1%}, timeout {res['timeout']:.1%}")
+    print(f"results: {os.path.abspath(run_dir)} (config.yaml, metrics_seed*.csv, checkpoints/, eval_goal.json)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

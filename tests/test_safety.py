@@ -1,0 +1,85 @@
+"""The certified check: its bound against exact geometry, and no collision in closed loop."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from jaxform import env
+from jaxform.env.formation import clearances, reset_state, unicycle
+from jaxform.env.observation import scan
+from jaxform.safety import FilterParams
+from jaxform.safety.certify import certify, clearance_bound
+from jaxform.safety.closed_loop import run
+
+FP = FilterParams(mode="certified")
+MIXED = dict(n_static_min=4, n_static_max=6, static_kinds=("cylinder", "box", "wall"))
+
+
+def test_bound_is_below_the_exact_clearance():
+    """With nothing moving, the bound plus the moving-body allowance never exceeds the truth."""
+    p = env.EnvParams(n_robots=5, n_dynamic_min=2, n_dynamic_max=2, **MIXED)
+    states = jax.vmap(reset_state, (0, None))(jax.random.split(jax.random.PRNGKey(0), 300), p)
+    # Drive each layout's robots to random nearby places so some sit close to things.
+    jitter = jax.random.uniform(jax.random.PRNGKey(1), states.pose.shape, minval=-0.5, maxval=0.5)
+    states = states.replace(pose=states.pose + jitter * jnp.array([1.0, 1.0, 6.0]))
+    v = jax.random.uniform(jax.random.PRNGKey(2), states.pose.shape[:2], maxval=0.75)
+
+    def check(s, v):
+        ranges = scan(s, p)  # (N, R)
+        bound = jax.vmap(lambda r, vi: clearance_bound(r, vi, FP))(ranges, v)
+        moved = unicycle(s.pose, jnp.stack([v, jnp.zeros_like(v)], -1), p.dt)
+        # Each robot alone moves; the exact clearance at its next position, the others fixed.
+        def alone(i):
+            c = clearances(s.replace(pose=s.pose.at[i].set(moved[i])), p)
+            return jnp.minimum(jnp.minimum(c["wall"][i], c["obstacle"][i]), c["robot"][i])
+        truth = jax.vmap(alone)(jnp.arange(p.n_robots))
+        return bound, truth, jnp.min(clearances(s, p)["robot"])
+
+    bound, truth, start = jax.jit(jax.vmap(check))(states, v)
+    ok = np.asarray(start) > 0.3  # skip layouts whose jitter overlapped two robots
+    b, t = np.asarray(bound)[ok], np.asarray(truth)[ok]
+    assert np.all(b + FP.other_speed * FP.dt <= t + 1e-5)
+    assert (b > FP.collision_dist).mean() > 0.3  # and it is not vacuous
+
+
+def test_fallbacks_never_move_the_centre():
+    ranges = jnp.full((40,), 0.2).at[7].set(3.5)  # boxed in, longest ray to the left
+    a, k = certify(jnp.array([0.75, 0.0]), ranges, FP)
+    assert int(k) == 2 and float(a[0]) == 0.0 and float(a[1]) > 0
+    free = jnp.full((40,), 3.5)
+    a, k = certify(jnp.array([0.75, 0.3]), free, FP)
+    assert int(k) == 0 and np.allclose(np.asarray(a), [0.75, 0.3])
+
+
+SCENES = {
+    "stage1": dict(), "stage2": dict(n_static_min=3, n_static_max=3), "mixed": MIXED,
+    "collinear": dict(start="collinear", **MIXED),
+}
+
+
+@pytest.mark.parametrize("scene", list(SCENES))
+@settings(max_examples=2, deadline=None)
+@given(n=st.integers(3, 8), kind=st.sampled_from(["random", "adversarial", "ram"]), seed=st.integers(0, 2**30))
+def test_no_collision_in_closed_loop(scene, n, kind, seed):
+    p = env.check_env_params(env.EnvParams(n_robots=n, max_steps=150, **SCENES[scene]))
+    out = jax.jit(run, static_argnums=(1, 2, 3, 4, 5))(jax.random.PRNGKey(seed), p, FP, kind, 16, 150)
+    assert not np.any(np.asarray(out["wall"])), "wall collision"
+    assert not np.any(np.asarray(out["obstacle"])), "obstacle collision"
+    assert not np.any(np.asarray(out["robot"])), "robot collision"
+
+
+def test_the_same_proposals_do_collide_without_the_check():
+    """The closed-loop test can fail: without the check, adversarial proposals collide."""
+    p = env.EnvParams(n_robots=4, max_steps=150, n_static_min=3, n_static_max=3)
+    out = jax.jit(run, static_argnums=(1, 2, 3, 4, 5, 6))(jax.random.PRNGKey(0), p, FP, "adversarial", 16, 150, False)
+    assert np.any(np.asarray(out["obstacle"]) | np.asarray(out["wall"]) | np.asarray(out["robot"]))
+
+
+def test_dynamic_obstacles_only_hit_a_robot_that_is_not_moving():
+    """Passive safety: against non-yielding dynamic obstacles, no collision while the robot moves."""
+    p = env.EnvParams(n_robots=3, n_dynamic_min=4, n_dynamic_max=4, dynamic_speed_max=0.3, max_steps=200)
+    out = jax.jit(run, static_argnums=(1, 2, 3, 4, 5))(jax.random.PRNGKey(3), p, FP, "random", 32, 200)
+    assert not np.any(np.asarray(out["hit_while_moving"]))
+    assert not np.any(np.asarray(out["wall"]) | np.asarray(out["robot"]))
