@@ -60,11 +60,12 @@ SCENES = {
 
 
 @pytest.mark.parametrize("scene", list(SCENES))
-@settings(max_examples=2, deadline=None)
+@settings(max_examples=1, deadline=None)  # one compile per scene; benchmarks/safety.py runs 25k episodes
 @given(n=st.integers(3, 8), kind=st.sampled_from(["random", "adversarial", "ram"]), seed=st.integers(0, 2**30))
 def test_no_collision_in_closed_loop(scene, n, kind, seed):
     p = env.check_env_params(env.EnvParams(n_robots=n, max_steps=150, **SCENES[scene]))
-    out = jax.jit(run, static_argnums=(1, 2, 3, 4, 5))(jax.random.PRNGKey(seed), p, FP, kind, 16, 150)
+    out = jax.jit(run, static_argnums=(1, 2, 3, 4, 5))(jax.random.PRNGKey(seed), p, FP, kind, 48, 150)
+    assert np.asarray(out["done"]).sum() >= 48  # at least one finished episode per environment
     assert not np.any(np.asarray(out["wall"])), "wall collision"
     assert not np.any(np.asarray(out["obstacle"])), "obstacle collision"
     assert not np.any(np.asarray(out["robot"])), "robot collision"

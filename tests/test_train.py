@@ -149,3 +149,20 @@ def test_bad_train_config_fails_before_compiling(tmp_path):
     with pytest.raises(config.ConfigError, match="train.envz: unknown key"):
         config.load_dict({"train": {"envz": 3}})
     assert train.main(["--config", str(tmp_path / "missing.yaml")]) == 2
+
+
+def test_plot_draws_mean_and_std_over_seeds(tmp_path):
+    from jaxform import plot
+
+    run = tmp_path / "fake"
+    run.mkdir()
+    for s, goals in enumerate([(0, 1, 2), (1, 2, 5)]):
+        rows = ["iteration,env_steps,episodes,return,goals_per_episode,formation_error,collisions,interventions,"
+                "deviation_penalty,critic_loss,actor_loss,alpha,wall_s"]
+        rows += [f"{i},{i * 10},1,-5,{g},0.5,0,0.1,-0.2,1,1,0.2,1" for i, g in enumerate(goals)]
+        (run / f"metrics_seed{s}.csv").write_text("\n".join(rows) + "\n")
+    m = plot.read_seeds(str(run))
+    assert m["goals_per_episode"].shape == (2, 3)
+    np.testing.assert_allclose(m["goals_per_episode"].mean(0), [0.5, 1.5, 3.5])
+    out = plot.plot([str(run)], str(tmp_path / "c.png"))
+    assert os.path.getsize(out) > 1000

@@ -1,0 +1,25 @@
+# Stage 1 of the paper's curriculum (V-A): the empty walled arena, 3 robots, the paper's filter.
+# The paper trains 4000 episodes x 3 seeds in Gazebo; this budget is sized for a 2-core CPU.
+env:
+  n_robots: 3
+  mode: train
+  max_steps: 500
+  reward_scale: 0.05  # the authors' code uses 2; smaller targets keep SAC's critic well scaled
+filter:
+  mode: paper
+  iterations: 10
+agent:
+  critic: attention
+  batch_size: 128
+  lr: 0.0003
+  gamma: 0.99
+train:
+  seeds: 1
+  envs: 16
+  iterations: 40000
+  segment: 2000
+  updates_per_iteration: 2
+  warmup: 5000
+  buffer_size: 1000000
+  eval_episodes: 1000
+  eval_steps: 500
