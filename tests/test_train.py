@@ -166,3 +166,17 @@ def test_plot_draws_mean_and_std_over_seeds(tmp_path):
     np.testing.assert_allclose(m["goals_per_episode"].mean(0), [0.5, 1.5, 3.5])
     out = plot.plot([str(run)], str(tmp_path / "c.png"))
     assert os.path.getsize(out) > 1000
+
+
+def test_critic_learns_terminal_rewards():
+    """With every transition terminal, the soft Bellman target is the reward itself: a few hundred
+    updates must bring both critics close to it (the loss falls by orders of magnitude)."""
+    c = masac.AgentConfig(actor_hidden=(32, 32), critic_hidden=16, critic_mlp=(64, 64), lr=1e-3)
+    learner = masac.init(jax.random.PRNGKey(0), c, 3, 52)
+    b = batch(b=32)
+    b = {**b, "done": jnp.ones(32), "reward": jnp.tanh(b["obs"][..., 0]) * 3.0}  # a function of the state
+    upd = jax.jit(lambda l, k: masac.update(l, b, k, c, BOUNDS))
+    _, m0 = upd(learner, jax.random.PRNGKey(1))
+    for i in range(400):
+        learner, m = upd(learner, jax.random.PRNGKey(i))
+    assert float(m["critic_loss"]) < 0.02 * float(m0["critic_loss"])
