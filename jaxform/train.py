@@ -27,8 +27,7 @@ from flax import struct
 from . import buffer as rb
 from . import config as cfg_mod
 from . import env
-from .agents import masac
-from .agents.networks import sample_action
+from .agents import maddpg, masac
 from .safety.params import FilterParams
 from .safety.shield import filter_actions
 from .train_config import TrainConfig
@@ -47,7 +46,7 @@ class Episodes:
 
 @struct.dataclass
 class TrainState:
-    learner: masac.Learner
+    learner: Any  # masac.Learner or maddpg.Learner
     buffer: rb.Buffer
     env_state: Any  # EnvState batched over E
     obs: jax.Array  # (E, N, D)
@@ -64,7 +63,7 @@ def bounds(p: env.EnvParams):
 def init_state(key, sections) -> TrainState:
     p, fp, ac, tc = (sections[k] for k in ("env", "filter", "agent", "train"))
     k_l, k_e, k_run = jax.random.split(key, 3)
-    learner = masac.init(k_l, ac, p.n_robots, env.obs_dim(p))
+    learner = algorithm(ac).init(k_l, ac, p.n_robots, env.obs_dim(p))
     obs, env_state = jax.vmap(env.reset, (0, None))(jax.random.split(k_e, tc.envs), p)
     n, d = p.n_robots, env.obs_dim(p)
     example = {"obs": jnp.zeros((n, d)), "action": jnp.zeros((n, 2)), "reward": jnp.zeros((n,)),
@@ -74,17 +73,21 @@ def init_state(key, sections) -> TrainState:
                       jnp.zeros((tc.envs, n, fp.horizon, 2)), episodes, k_run, jnp.zeros((), jnp.int32))
 
 
+def algorithm(ac: masac.AgentConfig):
+    """The learner module: masac (ours, or the MASAC baseline with critic: central) or maddpg."""
+    return maddpg if ac.algorithm == "maddpg" else masac
+
+
 def make_iteration(sections):
     """One training iteration for one seed: (TrainState) -> (TrainState, metrics)."""
     p, fp, ac, tc = (sections[k] for k in ("env", "filter", "agent", "train"))
     lo, hi = bounds(p)
-    actor, _ = masac.networks(ac)
+    algo = algorithm(ac)
 
     def iteration(ts: TrainState, _):
         key, k_act, k_rand, k_step, k_upd = jax.random.split(ts.key, 5)
         # 1. sample actions: the policy's, or uniform while the buffer warms up
-        out = actor.apply(ts.learner.actor, ts.obs)  # (E, N, 2) x 2
-        a_pi, _ = sample_action(out, k_act, lo, hi)
+        a_pi = algo.explore(ts.learner, ts.obs, k_act, ac, (lo, hi))  # (E, N, 2)
         a_rand = jax.random.uniform(k_rand, a_pi.shape, minval=lo, maxval=hi)
         a_rl = jnp.where(ts.buffer.size < tc.warmup, a_rand, a_pi)
         # 2. the safety filter, on what each robot perceives
@@ -102,7 +105,7 @@ def make_iteration(sections):
 
         def one_update(learner, k):
             k_s, k_u = jax.random.split(k)
-            new, m = masac.update(learner, rb.sample(buf, k_s, ac.batch_size), k_u, ac, (lo, hi))
+            new, m = algo.update(learner, rb.sample(buf, k_s, ac.batch_size), k_u, ac, (lo, hi))
             return jax.tree.map(lambda a, b: jnp.where(ready, a, b), new, learner), m
 
         learner, losses = jax.lax.scan(one_update, ts.learner, jax.random.split(k_upd, tc.updates_per_iteration))

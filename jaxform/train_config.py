@@ -44,7 +44,9 @@ def check_agent(c: AgentConfig) -> AgentConfig:
         if not ok:
             raise ParamsError("agent." + key, reason)
 
+    req(c.algorithm in ("masac", "maddpg"), "algorithm", "must be masac or maddpg")
     req(c.critic in ("attention", "central"), "critic", "must be attention or central")
+    req(c.algorithm == "masac" or c.critic == "central", "critic", "maddpg uses the central critic")
     req(c.critic_hidden % c.heads == 0, "heads", "must divide agent.critic_hidden")
     req(0 < c.gamma < 1, "gamma", "must be in (0, 1)")
     req(0 < c.tau <= 1, "tau", "must be in (0, 1]")

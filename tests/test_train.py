@@ -180,3 +180,18 @@ def test_critic_learns_terminal_rewards():
     for i in range(400):
         learner, m = upd(learner, jax.random.PRNGKey(i))
     assert float(m["critic_loss"]) < 0.02 * float(m0["critic_loss"])
+
+
+def test_maddpg_baseline_trains_and_loads(tmp_path):
+    from jaxform import policy
+
+    s = config.load_dict({"env": {"max_steps": 30}, "filter": {"mode": "off"},
+                          "agent": {"algorithm": "maddpg", "critic": "central", "batch_size": 8,
+                                    "actor_hidden": [32, 32], "critic_mlp": [32, 32]},
+                          "train": {"envs": 4, "iterations": 4, "segment": 4, "warmup": 8, "buffer_size": 64}})
+    ts = train.train(s, str(tmp_path / "m"), progress=False)
+    for leaf in jax.tree.leaves(ts.learner):
+        assert np.all(np.isfinite(np.asarray(leaf)))
+    assert policy.load(str(tmp_path / "m"))(jnp.zeros((3, 52))).shape == (3, 2)
+    with pytest.raises(config.ConfigError, match="agent.critic: maddpg uses the central critic"):
+        config.load_dict({"agent": {"algorithm": "maddpg"}})

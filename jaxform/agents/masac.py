@@ -19,6 +19,7 @@ from .networks import Actor, TwinCritic, sample_action
 
 @struct.dataclass
 class AgentConfig:
+    algorithm: str = struct.field(pytree_node=False, default="masac")  # masac | maddpg (baseline)
     critic: str = struct.field(pytree_node=False, default="attention")  # attention | central
     actor_hidden: tuple = struct.field(pytree_node=False, default=(256, 256))
     critic_hidden: int = struct.field(pytree_node=False, default=128)
@@ -30,6 +31,7 @@ class AgentConfig:
     batch_size: int = struct.field(pytree_node=False, default=128)
     init_alpha: float = 0.2
     target_entropy: float = -2.0  # per robot: minus the action dimension
+    explore_std: float = 0.1  # MADDPG: Gaussian exploration noise, as a fraction of the control range
 
 
 @struct.dataclass
@@ -89,6 +91,12 @@ def actor_loss(pa, learner: Learner, batch, key, c: AgentConfig, bounds):
 
 def alpha_loss(log_alpha, entropy, c: AgentConfig):
     return log_alpha * (entropy - c.target_entropy)
+
+
+def explore(learner: Learner, obs, key, c: AgentConfig, bounds):
+    """Behaviour actions (E, N, 2) for collecting data: samples of the stochastic actor."""
+    actor, _ = networks(c)
+    return sample_action(actor.apply(learner.actor, obs), key, *bounds)[0]
 
 
 def update(learner: Learner, batch, key, c: AgentConfig, bounds):
