@@ -28,7 +28,6 @@ from . import buffer as rb
 from . import config as cfg_mod
 from . import env
 from .agents import maddpg, masac
-from .safety.params import FilterParams
 from .safety.shield import filter_actions
 from .train_config import TrainConfig
 
