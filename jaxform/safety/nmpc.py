@@ -69,14 +69,18 @@ def preconditioner(a, x0, points, p: FilterParams) -> jax.Array:
     xs = rollout(x0, a, p.dt)
     c2 = (2.0 * p.exp_scale) ** 2
     h = c2 * _closeness(xs[:, :2], points, p)  # (T+1,) curvature at each predicted state
-    h = h + 2.0 * p.box_weight * jnp.any(jnp.abs(xs[:, :2]) > p.state_box - 0.1, axis=-1)
+    near_box = (jnp.abs(xs[:, 0]) > p.state_box - 0.1) | (jnp.abs(xs[:, 1]) > p.state_box - 0.1)
+    h = h + 2.0 * p.box_weight * near_box
     t = a.shape[0]
-    k = jnp.arange(t)[:, None]
-    j = jnp.arange(t + 1)[None, :]
-    later = (j > k).astype(a.dtype)  # (T, T+1)
-    lever = jnp.maximum(a[:, :1], 0.1) * p.dt * p.dt * (j - k)  # (T, T+1)
-    hv = later @ h * p.dt ** 2
-    hw = (later * lever ** 2) @ h
+    # Sums over later states j > k as reverse prefix sums: under vmap a (T, T+1) matmul is an
+    # unfused batched dot_general on CPU. sum_{j>k} (j - k)^2 h_j = S2 - 2k S1 + k^2 S0.
+    j = jnp.arange(t + 1, dtype=a.dtype)
+    later = lambda x: jnp.cumsum(x[::-1])[::-1][1:]  # noqa: E731  (T,) sums over j > k
+    s0, s1, s2 = later(h), later(j * h), later(j * j * h)
+    k = jnp.arange(t, dtype=a.dtype)
+    hv = s0 * p.dt ** 2
+    lever = jnp.maximum(a[:, 0], 0.1) * p.dt * p.dt
+    hw = lever ** 2 * (s2 - 2.0 * k * s1 + k * k * s0)
     reg = jnp.broadcast_to(2.0 * jnp.asarray(p.r), (t, 2)).at[0].add(2.0 * jnp.asarray(p.r0))
     return reg + jnp.stack([hv, hw], -1) + 1e-6
 
@@ -95,10 +99,11 @@ def solve(x0, a_rl, points, warm, p: FilterParams):
         return (a_new, a), None
 
     (a, _), _ = jax.lax.scan(body, (a0, a0), jnp.arange(p.iterations, dtype=a0.dtype))
-    g = grad(a, x0, a_rl, points, p)
+    # One value-and-gradient at the end (a separate forward-only cost is slower on CPU than both).
+    j, g = jax.value_and_grad(cost)(a, x0, a_rl, points, p)
     # Projected-gradient residual: zero exactly at a KKT point of the box-constrained problem.
     residual = jnp.max(jnp.abs(a - jnp.clip(a - g, lo, hi)))
-    return a, cost(a, x0, a_rl, points, p), residual
+    return a, j, residual
 
 
 def initial_warm(p: FilterParams) -> jax.Array:
