@@ -38,6 +38,7 @@ def read_seeds(run_dir: str):
 
 def smooth(y: np.ndarray, w: int) -> np.ndarray:
     """Moving average that skips NaNs (segments with no finished episode)."""
+    w = max(1, min(w, len(y)))  # "same" would return max(len(y), w) points
     ok = np.isfinite(y)
     num = np.convolve(np.where(ok, y, 0.0), np.ones(w), "same")
     den = np.convolve(ok.astype(float), np.ones(w), "same")
