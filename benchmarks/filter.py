@@ -85,12 +85,15 @@ def main():
                 if b % len(jax.devices()) == 0:
                     inputs = jax.device_put(inputs, shard)
                 jax.block_until_ready(f(*inputs))
-                reps = max(3, int(2000 / b))
-                t0 = time.perf_counter()
-                for _ in range(reps):
-                    out = f(*inputs)
-                jax.block_until_ready(out)
-                us = (time.perf_counter() - t0) / reps / b * 1e6
+                reps = max(3, int(4000 / b))
+                best = float("inf")
+                for _ in range(5):  # best of 5: this shared machine is noisy
+                    t0 = time.perf_counter()
+                    for _ in range(reps):
+                        out = f(*inputs)
+                    jax.block_until_ready(out)
+                    best = min(best, time.perf_counter() - t0)
+                us = best / reps / b * 1e6
                 records.append({"batch": b, "horizon": fp.horizon, "iterations": k, "warm": warm, "us_per_solve": us,
                                 "ipopt_us_per_solve": ipopt_us, **quality})
                 print(f"  batch {b:5d} {'warm' if warm else 'cold'}: {us:8.2f} us per robot-solve")
