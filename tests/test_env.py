@@ -30,7 +30,7 @@ def test_unicycle_euler_step():
 def test_step_clips_and_reports(state_factory):
     s = state_factory(P3, tri())
     a = jnp.array([[2.0, -3.0], [-1.0, 0.1], [0.2, 0.3]])
-    _, s2, _, _, _, info = env.step(jax.random.PRNGKey(0), s, a, P3)
+    _, s2, _, _, _, info = jax.jit(env.step, static_argnums=3)(jax.random.PRNGKey(0), s, a, P3)
     np.testing.assert_array_equal(np.asarray(info["clipped"]), [[True, True], [True, False], [False, False]])
     np.testing.assert_allclose(np.asarray(s2.prev_action), [[0.75, -0.75], [0.0, 0.1], [0.2, 0.3]], atol=1e-7)
     np.testing.assert_allclose(np.asarray(s2.pose[0, :2]), np.asarray(s.pose[0, :2]) + [0.075, 0.0], atol=1e-6)
@@ -179,9 +179,9 @@ def test_dynamic_obstacles_bounce_off_walls(state_factory):
 def test_finite_for_degenerate_states(state_factory):
     pose = np.zeros((3, 3))  # all robots coincident, at the target, inside a cylinder
     s = state_factory(P3, pose, target=(0.0, 0.0), circles=[(0.0, 0.0, 0.2)])
-    grad = jax.grad(lambda pz: jnp.sum(observe(s.replace(pose=pz), P3, scan(s.replace(pose=pz), P3))[0]))(s.pose)
+    grad = jax.jit(jax.grad(lambda pz: jnp.sum(observe(s.replace(pose=pz), P3, scan(s.replace(pose=pz), P3))[0])))(s.pose)
     assert np.all(np.isfinite(np.asarray(grad)))
-    obs, s2, r, term, trunc, info = env.step(jax.random.PRNGKey(0), s, jnp.zeros((3, 2)), P3)
+    obs, s2, r, term, trunc, info = jax.jit(env.step, static_argnums=3)(jax.random.PRNGKey(0), s, jnp.zeros((3, 2)), P3)
     for leaf in jax.tree.leaves((obs, r, info)):
         assert np.all(np.isfinite(np.asarray(leaf, np.float64)))
     assert bool(term)

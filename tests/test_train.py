@@ -33,7 +33,8 @@ def batch(n=3, d=52, b=16, key=0):
 
 @pytest.mark.parametrize("critic", ["attention", "central"])
 def test_losses_and_gradients_are_finite_with_the_right_shapes(critic):
-    c = masac.AgentConfig(critic=critic)
+    # Small widths keep CI fast; the paper's widths run in benchmarks/learner.py.
+    c = masac.AgentConfig(critic=critic, actor_hidden=(32, 32), critic_hidden=16, critic_mlp=(32, 32))
     learner = masac.init(jax.random.PRNGKey(0), c, 3, 52)
     b = batch()
     (lc, _), gc = jax.value_and_grad(masac.critic_loss, has_aux=True)(learner.critic, learner, b, jax.random.PRNGKey(1), c, BOUNDS)
@@ -131,7 +132,7 @@ def test_resume_equals_uninterrupted(tmp_path):
 def test_policy_load_and_goal_evaluation(tmp_path):
     from jaxform import evaluate, policy
 
-    s = tiny_sections(seeds=2)
+    s = tiny_sections(seeds=2, iterations=2)
     train.train(s, str(tmp_path / "r"), progress=False)
     act = policy.load(str(tmp_path / "r"))
     a = act(jnp.zeros((5, 52)))  # trained with 3 robots, runs with 5
