@@ -54,7 +54,7 @@ def bench_jaxform(name, batch, steps, repeats, sharding):
 
     p = env.check_env_params(env.EnvParams(**SCENARIOS[name]))
     n = p.n_robots
-    lo, hi = jnp.array([p.v_min, -p.w_max]), jnp.array([p.v_max, p.w_max])
+    lo, hi = env.action_bounds(p)
     keys = jax.random.split(jax.random.PRNGKey(0), batch)
     obs, state = jax.jit(jax.vmap(env.reset, (0, None)), static_argnums=1)(keys, p)
     if sharding is not None and batch % len(jax.devices()) == 0:

@@ -6,13 +6,14 @@ import jax
 
 from .agents import masac
 from .agents.networks import squash
+from .env import action_bounds
 
 
 def actor_fn(actor_params, sections):
     """A deterministic policy: the tanh-squashed mean of the shared actor, per robot."""
     p = sections["env"]
     actor, _ = masac.networks(sections["agent"])
-    lo, hi = jax.numpy.array([p.v_min, -p.w_max]), jax.numpy.array([p.v_max, p.w_max])
+    lo, hi = action_bounds(p)
 
     def act(obs):
         mean, _ = actor.apply(actor_params, obs)

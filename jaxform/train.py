@@ -55,10 +55,6 @@ class TrainState:
     iteration: jax.Array
 
 
-def bounds(p: env.EnvParams):
-    return jnp.array([p.v_min, -p.w_max]), jnp.array([p.v_max, p.w_max])
-
-
 def init_state(key, sections) -> TrainState:
     p, fp, ac, tc = (sections[k] for k in ("env", "filter", "agent", "train"))
     k_l, k_e, k_run = jax.random.split(key, 3)
@@ -80,7 +76,7 @@ def algorithm(ac: masac.AgentConfig):
 def make_iteration(sections):
     """One training iteration for one seed: (TrainState) -> (TrainState, metrics)."""
     p, fp, ac, tc = (sections[k] for k in ("env", "filter", "agent", "train"))
-    lo, hi = bounds(p)
+    lo, hi = env.action_bounds(p)
     algo = algorithm(ac)
 
     def iteration(ts: TrainState, _):

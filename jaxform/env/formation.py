@@ -37,10 +37,13 @@ def unicycle(pose: jax.Array, action: jax.Array, dt: float) -> jax.Array:
                       wrap_angle(th + w * dt)], -1)
 
 
+def action_bounds(p: EnvParams):
+    """(lo, hi), each (2,): the control box [v_min, v_max] x [-w_max, w_max]."""
+    return jnp.array([p.v_min, -p.w_max]), jnp.array([p.v_max, p.w_max])
+
+
 def clip_action(action: jax.Array, p: EnvParams) -> jax.Array:
-    lo = jnp.array([p.v_min, -p.w_max])
-    hi = jnp.array([p.v_max, p.w_max])
-    return jnp.clip(action, lo, hi)
+    return jnp.clip(action, *action_bounds(p))
 
 
 def clearances(state: EnvState, p: EnvParams) -> dict:

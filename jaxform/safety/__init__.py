@@ -1,6 +1,6 @@
 """The per-robot NMPC safety filter (paper III-C) and its exact casadi/IPOPT reference."""
 
-from .nmpc import cost, initial_warm, nmpc_filter, rollout, shift, solve
+from .nmpc import cost, nmpc_filter, rollout, shift, solve
 from .params import FilterParams, check_filter_params
 
-__all__ = ["FilterParams", "check_filter_params", "cost", "initial_warm", "nmpc_filter", "rollout", "shift", "solve"]
+__all__ = ["FilterParams", "check_filter_params", "cost", "nmpc_filter", "rollout", "shift", "solve"]

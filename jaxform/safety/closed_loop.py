@@ -18,7 +18,7 @@ from .params import FilterParams
 def proposals(kind: str, p: env.EnvParams):
     """obs (N, D), key -> (N, 2): 'random' uniform actions, 'adversarial' full speed at the nearest
     obstacle, 'ram' full speed at the i-1 neighbour."""
-    lo, hi = jnp.array([p.v_min, -p.w_max]), jnp.array([p.v_max, p.w_max])
+    lo, hi = env.action_bounds(p)
 
     def steer(obs, col):
         return jnp.stack([jnp.full(obs.shape[:1], p.v_max), jnp.clip(3.0 * obs[:, column(p, col)], -p.w_max, p.w_max)], -1)

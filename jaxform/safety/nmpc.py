@@ -106,10 +106,6 @@ def solve(x0, a_rl, points, warm, p: FilterParams):
     return a, j, residual
 
 
-def initial_warm(p: FilterParams) -> jax.Array:
-    return jnp.zeros((p.horizon, 2))
-
-
 def shift(a: jax.Array) -> jax.Array:
     """Warm start for the next step: drop the applied control, repeat the last one."""
     return jnp.concatenate([a[1:], a[-1:]], 0)
