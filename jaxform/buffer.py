@@ -16,7 +16,7 @@ class Buffer:
 
 def init(example: dict, capacity: int) -> Buffer:
     data = jax.tree.map(lambda x: jnp.zeros((capacity, *x.shape), x.dtype), example)
-    return Buffer(data, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32) + 0)
+    return Buffer(data, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
 
 
 def add(buf: Buffer, batch: dict) -> Buffer:
