@@ -1,10 +1,12 @@
 # Stage 1 of the paper's curriculum (V-A): the empty walled arena, 3 robots, the paper's filter.
-# The paper trains 4000 episodes x 3 seeds in Gazebo; this budget is sized for a 2-core CPU.
+# The paper trains 4000 episodes x 3 seeds in Gazebo; this budget is sized for a 2-core CPU
+# (docs/training.md: the update is the bottleneck, so many environments per update are cheap).
 env:
   n_robots: 3
   mode: train
   max_steps: 500
   reward_scale: 0.05  # the authors' code uses 2; smaller targets keep SAC's critic well scaled
+  w_progress: 1000.0  # potential-based shaping of the centroid term (docs/env.md); 0 in the paper
 filter:
   mode: paper
   iterations: 10
@@ -15,10 +17,10 @@ agent:
   gamma: 0.99
 train:
   seeds: 1
-  envs: 16
-  iterations: 40000
-  segment: 2000
-  updates_per_iteration: 2
+  envs: 64
+  iterations: 120000
+  segment: 5000
+  updates_per_iteration: 1
   warmup: 5000
   buffer_size: 1000000
   eval_episodes: 1000

@@ -1,9 +1,11 @@
-# Stage 2 (V-A): three random cylinders, starting from stage 1's agents (set train.init_from).
+# Stage 2 (V-A): three random cylinders, starting from stage 1's agents (train.init_from).
+# Same learner, filter and budget shape as configs/paper_stage1.yaml.
 env:
   n_robots: 3
   mode: train
   max_steps: 500
   reward_scale: 0.05
+  w_progress: 1000.0
   n_static_min: 3
   n_static_max: 3
 filter:
@@ -12,12 +14,14 @@ filter:
 agent:
   critic: attention
   batch_size: 128
+  lr: 0.0003
+  gamma: 0.99
 train:
   seeds: 1
-  envs: 16
-  iterations: 40000
-  segment: 2000
-  updates_per_iteration: 2
+  envs: 64
+  iterations: 60000
+  segment: 5000
+  updates_per_iteration: 1
   warmup: 5000
   buffer_size: 1000000
   init_from: runs/paper_stage1

@@ -1,8 +1,21 @@
-"""`python -m jaxform.evaluate RUN --protocol goal --episodes 1000`: single-goal trials, vmapped.
+"""`python -m jaxform.evaluate RUN --protocol P`: the paper's evaluation protocols (section V-B).
 
-Each trial: a random start and target in the run's scenario, mode "single" (the episode ends on the
-goal), at most train.eval_steps steps. Outcomes: success (goal), collision, timeout (step limit or
-stuck). Writes RUN/eval_goal.json.
+RUN is a training run directory (its latest checkpoint's actor), or `dmpc` / `heuristic` for the
+controllers that do not learn (then `--config` gives the env and filter sections).
+
+Protocols, each a list of cases (a scenario and a number of episodes):
+  goal            single-goal reaching, empty arena (paper table sims; 1,000 trials)
+  goal_obstacles  single-goal reaching among 3 random cylinders (table sims; 1,000 trials)
+  spath           8 S-shaped paths x 15 start configurations = 120 tests, 200 steps per target
+  configs         the five start configurations (table configs), empty arena
+  configs_obstacles  the five start configurations among 3 cylinders (table config_obst)
+  more_obstacles  4-8 static obstacles mixing cylinders, boxes and wall sections; 3 and 4 dynamic
+  generalisation  3-8 robots, 100 episodes each (table gener)
+
+Every case's episodes run vmapped in one compiled scan; each episode is scored up to its first end
+(the env auto-resets afterwards and the rest is ignored). Outcomes: success (the goal in single-goal
+cases; the last target handled in S-paths), collision, timeout (step limit or a stuck robot).
+Writes RUN/eval/<protocol>_<filter>.json and .md, and with --render K the GIFs of K episodes per case.
 """
 
 from __future__ import annotations
@@ -12,73 +25,278 @@ import json
 import os
 import sys
 import time
+from dataclasses import dataclass
+from typing import Callable, Optional
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from . import config as cfg_mod
 from . import env
-from .policy import actor_fn, load_params
+from .env.params import STARTS
 from .safety.shield import filter_actions
 
+PROTOCOLS = ("goal", "goal_obstacles", "spath", "configs", "configs_obstacles", "more_obstacles", "generalisation")
+CONTROLLERS = ("dmpc", "heuristic")
+SUCCESS, COLLISION, TIMEOUT = 1, 2, 3
+N_PATH_TESTS = 120  # 8 paths x 15 start configurations
 
-def goal_trials(key, act, p: env.EnvParams, fp, episodes: int, steps: int):
-    """Outcome counts of `episodes` single-goal trials of the policy `act` under filter `fp`."""
-    p = p.replace(mode="single", max_steps=steps)
 
-    def trial(k):
+@dataclass(frozen=True)
+class Case:
+    label: str
+    params: env.EnvParams
+    episodes: int
+    steps: int
+    path_tests: bool = False  # episode i runs path i // 15 from start configuration i % 15
+
+
+def cases(protocol: str, base: env.EnvParams, episodes: Optional[int] = None, steps: int = 500) -> list:
+    """The cases of a protocol, built from the run's env params (robot count, reward, geometry)."""
+    single = base.replace(mode="single", max_steps=steps, start="random", n_static_min=0, n_static_max=0,
+                          n_dynamic_min=0, n_dynamic_max=0, static_kinds=("cylinder",))
+    cylinders = single.replace(n_static_min=3, n_static_max=3)  # stage 2's training scenario
+    if protocol == "goal":
+        return [Case("no obstacles", single, episodes or 1000, steps)]
+    if protocol == "goal_obstacles":
+        return [Case("with obstacles", cylinders, episodes or 1000, steps)]
+    if protocol in ("configs", "configs_obstacles"):
+        world = single if protocol == "configs" else cylinders
+        return [Case(s, world.replace(start=s), episodes or 100, steps) for s in STARTS[1:]]
+    if protocol == "more_obstacles":
+        mixed = single.replace(static_kinds=("cylinder", "box", "wall"))
+        out = [Case(f"{k} static", mixed.replace(n_static_min=k, n_static_max=k), episodes or 1000, steps)
+               for k in range(4, 9)]
+        return out + [Case(f"{k} dynamic", single.replace(n_dynamic_min=k, n_dynamic_max=k), episodes or 1000, steps)
+                      for k in (3, 4)]
+    if protocol == "generalisation":
+        return [Case(f"{n} robots", single.replace(n_robots=n), episodes or 100, steps) for n in range(3, 9)]
+    if protocol == "spath":
+        per_target = 200
+        path = single.replace(mode="path", path_len=6, target_steps=per_target, max_steps=6 * per_target + 1)
+        return [Case("S-path", path, episodes or N_PATH_TESTS, 6 * per_target + 1, path_tests=True)]
+    raise ValueError(f"--protocol: must be one of {PROTOCOLS}, got {protocol!r}")
+
+
+def run_episodes(key, act: Callable, p: env.EnvParams, fp, episodes: int, steps: int, path_tests: bool = False):
+    """Per-episode records (each (episodes,)) of `act` under filter `fp`, up to each episode's first end."""
+    def one(k, i):
+        pp = p.replace(path_id=i // 15 % 8, start_id=i % 15) if path_tests else p
         k0, k1 = jax.random.split(k)
-        obs, s = env.reset(k0, p)
-        warm = jnp.zeros((p.n_robots, fp.horizon, 2))
+        obs, s = env.reset(k0, pp)
+        rec = {"outcome": jnp.int32(0), "length": jnp.int32(0), "goals": jnp.int32(0), "target_timeouts": jnp.int32(0),
+               "stuck": False, "formation_error": 0.0, "interventions": 0.0, "min_clearance": jnp.inf}
 
         def body(c, kk):
-            obs, s, warm, outcome = c
+            obs, s, warm, active, rec = c
             a_rl = act(obs)
-            a, warm, _ = filter_actions(fp, p, s.pose, obs, a_rl, warm)
-            obs, s, _, term, trunc, info = env.step(kk, s, a, p, a_rl)
-            this = jnp.select([info["collision"], info["goal_reached"], term | trunc], [2, 1, 3], 0)
-            outcome = jnp.where(outcome == 0, this, outcome)  # the first episode's end counts
-            return (obs, s, warm, outcome), None
+            a, warm, finfo = filter_actions(fp, pp, s.pose, obs, a_rl, warm)
+            obs, s, _, term, trunc, info = env.step(kk, s, a, pp, a_rl)
+            done = term | trunc
+            reached = info["goal_reached"] if pp.mode == "single" else term & ~info["collision"] & ~info["stuck"]
+            this = jnp.select([info["collision"], reached, done], [COLLISION, SUCCESS, TIMEOUT], 0)
+            end = active & done
+            new = {"outcome": jnp.where(end, this, rec["outcome"]),
+                   "length": rec["length"] + active,
+                   "goals": jnp.where(end, info["goals"], rec["goals"]),
+                   "target_timeouts": jnp.where(end, info["path_timeouts"], rec["target_timeouts"]),
+                   "stuck": rec["stuck"] | (end & info["stuck"]),
+                   "formation_error": rec["formation_error"] + active * info["formation_error"],
+                   "interventions": rec["interventions"] + active * jnp.mean(finfo["changed"]),
+                   "min_clearance": jnp.where(active, jnp.minimum(rec["min_clearance"], jnp.min(info["min_clearance"])),
+                                              rec["min_clearance"])}
+            return (obs, s, warm, active & ~done, new), None
 
-        (_, _, _, outcome), _ = jax.lax.scan(body, (obs, s, warm, jnp.int32(0)), jax.random.split(k1, steps))
-        return outcome
+        warm = jnp.zeros((pp.n_robots, fp.horizon, 2))
+        (_, s, _, _, rec), _ = jax.lax.scan(body, (obs, s, warm, jnp.bool_(True), rec), jax.random.split(k1, steps))
+        n = jnp.maximum(rec["length"], 1)
+        return {**rec, "formation_error": rec["formation_error"] / n, "interventions": rec["interventions"] / n}
 
-    out = jax.vmap(trial)(jax.random.split(key, episodes))
-    return {"success": jnp.mean(out == 1), "collision": jnp.mean(out == 2), "timeout": jnp.mean((out == 3) | (out == 0))}
+    return jax.vmap(one)(jax.random.split(key, episodes), jnp.arange(episodes))
 
 
-def evaluate_goal(run_dir: str, episodes: int = 1000, seed: int = 0, filter_mode: str | None = None,
-                  steps: int | None = None) -> dict:
-    params, sections = load_params(run_dir)
-    p, fp = sections["env"], sections["filter"]
+def summarise(case: Case, rec: dict) -> dict:
+    """The paper's metrics of one case, from its per-episode records."""
+    r = {k: np.asarray(v) for k, v in rec.items()}
+    out, n = r["outcome"], len(r["outcome"])
+    ok = out == SUCCESS
+    row = {"case": case.label, "episodes": n, "n_robots": case.params.n_robots,
+           "success": float(np.mean(ok)), "collision": float(np.mean(out == COLLISION)),
+           "timeout": float(np.mean((out == TIMEOUT) | (out == 0))), "stuck": float(np.mean(r["stuck"])),
+           "formation_error_m": float(np.mean(r["formation_error"])),
+           "formation_error_std_m": float(np.std(r["formation_error"])),
+           "interventions": float(np.mean(r["interventions"])),
+           "min_clearance_m": float(np.min(r["min_clearance"]))}
+    t = r["length"] * case.params.dt
+    row["time_s"] = float(np.mean(t[ok])) if ok.any() else float("nan")
+    row["time_std_s"] = float(np.std(t[ok])) if ok.any() else float("nan")
+    if case.params.mode == "path":
+        # Goals reached = targets reached over all targets of all tests; collisions per test.
+        row["goals_reached"] = float(np.sum(r["goals"]) / (n * case.params.path_len))
+        row["target_timeouts"] = int(np.sum(r["target_timeouts"]))
+        row["collisions_per_test"] = float(np.mean(out == COLLISION))
+    return row
+
+
+def evaluate(act: Callable, protocol: str, p: env.EnvParams, fp, episodes: Optional[int] = None, seed: int = 0,
+             steps: int = 500) -> dict:
+    """Every case of `protocol`; returns {"protocol", "filter", "seed", "rows": [...], "records": [...]}."""
+    rows, records = [], []
+    for i, case in enumerate(cases(protocol, p, episodes, steps)):
+        env.check_env_params(case.params)
+        t0 = time.perf_counter()
+        fn = jax.jit(lambda k, c=case: run_episodes(k, act, c.params, fp, c.episodes, c.steps, c.path_tests))
+        rec = jax.block_until_ready(fn(jax.random.fold_in(jax.random.PRNGKey(seed), i)))
+        row = summarise(case, rec)
+        row["wall_s"] = round(time.perf_counter() - t0, 2)
+        rows.append(row)
+        records.append(jax.tree.map(np.asarray, rec))
+    return {"protocol": protocol, "filter": fp.mode, "seed": seed, "steps": steps, "rows": rows, "records": records}
+
+
+def markdown(result: dict) -> str:
+    """A markdown table of the rows, in the paper's units (percent, seconds, metres)."""
+    path = result["protocol"] == "spath"
+    head = (["case", "goals reached", "time (s)", "collisions", "formation error (m)", "target timeouts"] if path else
+            ["case", "success", "collision", "timeout", "time (s)", "formation error (m)", "min clearance (m)"])
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in result["rows"]:
+        pct = lambda x: f"{100 * x:.1f}%"  # noqa: E731
+        pm = lambda m, s: f"{m:.2f} ± {s:.2f}"  # noqa: E731
+        cells = ([r["case"], pct(r["goals_reached"]), pm(r["time_s"], r["time_std_s"]), f"{r['collisions_per_test']:.2f}",
+                  pm(r["formation_error_m"], r["formation_error_std_m"]), str(r["target_timeouts"])] if path else
+                 [r["case"], pct(r["success"]), pct(r["collision"]), pct(r["timeout"]), pm(r["time_s"], r["time_std_s"]),
+                  pm(r["formation_error_m"], r["formation_error_std_m"]), f"{r['min_clearance_m']:.3f}"])
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def render_episodes(out_dir: str, act: Callable, protocol: str, p, fp, k: int, seed: int, steps: int, episodes=None):
+    """GIFs of the first k episodes of every case, replayed with the same keys as the evaluation."""
+    from . import render
+
+    paths = []
+    for i, case in enumerate(cases(protocol, p, episodes, steps)):
+        keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), i), case.episodes)
+        for e in range(min(k, case.episodes)):
+            states, horizons, n = replay(keys[e], act, case, fp, e)
+            name = f"{protocol}_{case.label.replace(' ', '_')}_{e}.gif"
+            paths.append(render.save_gif(os.path.join(out_dir, name), jax.tree.map(lambda x: x[: n + 1], states),
+                                         case.params, horizons=horizons[:n + 1], every=2))
+    return paths
+
+
+def replay(key, act, case: Case, fp, i: int):
+    """One evaluation episode, unbatched, with its states (T+1, ...) and filter horizons; n = its length."""
+    pp = case.params.replace(path_id=i // 15 % 8, start_id=i % 15) if case.path_tests else case.params
+
+    @jax.jit
+    def go(key):
+        k0, k1 = jax.random.split(key)
+        obs, s = env.reset(k0, pp)
+
+        def body(c, kk):
+            obs, s, warm = c
+            a_rl = act(obs)
+            a, warm, finfo = filter_actions(fp, pp, s.pose, obs, a_rl, warm)
+            obs2, s2, _, term, trunc, _ = env.step(kk, s, a, pp, a_rl)
+            return (obs2, s2, warm), (s2, finfo["horizon"], term | trunc)
+
+        warm = jnp.zeros((pp.n_robots, fp.horizon, 2))
+        _, (states, horizons, dones) = jax.lax.scan(body, (obs, s, warm), jax.random.split(k1, case.steps))
+        states = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), s, states)
+        horizons = jnp.concatenate([horizons[:1], horizons])
+        return states, horizons, dones
+
+    states, horizons, dones = go(key)
+    dones = np.asarray(dones)
+    n = int(np.argmax(dones)) + 1 if dones.any() else case.steps
+    # The last state of an ended episode is the auto-reset one: show the one before it.
+    return jax.tree.map(lambda x: np.asarray(x), states), np.asarray(horizons), n - 1 if dones.any() else n
+
+
+def policy_and_sections(run: str, config: Optional[str] = None, overrides=(), checkpoint: Optional[int] = None):
+    """(act, sections, out_dir) for a run directory or a named controller."""
+    if run in CONTROLLERS:
+        sections = cfg_mod.load(config, overrides) if config else cfg_mod.load_dict({}, overrides)
+        p = sections["env"]
+        if run == "dmpc":
+            from .agents.dmpc import controller
+            act = controller(p)
+        else:
+            from .rollout import heuristic_policy
+            act = heuristic_policy(p)
+        return act, sections, os.path.join(sections["train"].out, run)
+    from .policy import actor_fn, load_params
+
+    params, sections = load_params(run, checkpoint=checkpoint)
+    return actor_fn(params, sections), sections, run
+
+
+def evaluate_run(run: str, protocol: str = "goal", episodes: Optional[int] = None, seed: int = 0,
+                 filter_mode: Optional[str] = None, steps: Optional[int] = None, config: Optional[str] = None,
+                 overrides=(), render: int = 0, write: bool = True, checkpoint: Optional[int] = None) -> dict:
+    act, sections, out = policy_and_sections(run, config, overrides, checkpoint)
+    fp = sections["filter"]
     if filter_mode:
         fp = fp.replace(mode=filter_mode)
     steps = steps or sections["train"].eval_steps
     t0 = time.perf_counter()
-    act = actor_fn(params, sections)
-    res = jax.jit(lambda k: goal_trials(k, act, p, fp, episodes, steps))(jax.random.PRNGKey(seed))
-    res = {k: float(v) for k, v in res.items()}
-    res.update({"protocol": "goal", "episodes": episodes, "steps": steps, "filter": fp.mode, "seed": seed,
-                "wall_s": time.perf_counter() - t0})
-    with open(os.path.join(run_dir, "eval_goal.json"), "w") as f:
-        json.dump(res, f, indent=2)
+    res = evaluate(act, protocol, sections["env"], fp, episodes, seed, steps)
+    res["wall_s"] = round(time.perf_counter() - t0, 2)
+    res["agent"] = run
+    res["checkpoint"] = checkpoint
+    if write:
+        d = os.path.join(out, "eval")
+        os.makedirs(d, exist_ok=True)
+        stem = os.path.join(d, f"{protocol}_{fp.mode}" + ("" if checkpoint is None else f"_it{checkpoint}"))
+        with open(stem + ".json", "w") as f:
+            json.dump({k: v for k, v in res.items() if k != "records"}, f, indent=2)
+        with open(stem + ".md", "w") as f:
+            f.write(markdown(res))
+        res["paths"] = [stem + ".json", stem + ".md"]
+        if render:
+            res["paths"] += render_episodes(d, act, protocol, sections["env"], fp, render, seed, steps, episodes)
     return res
 
 
+def evaluate_goal(run_dir: str, episodes: int = 1000, seed: int = 0, filter_mode: Optional[str] = None,
+                  steps: Optional[int] = None) -> dict:
+    """The goal protocol's one row (success, collision, timeout), also written to RUN/eval_goal.json."""
+    res = evaluate_run(run_dir, "goal", episodes, seed, filter_mode, steps)
+    row = dict(res["rows"][0], protocol="goal", filter=res["filter"], seed=seed, steps=res["steps"])
+    with open(os.path.join(run_dir, "eval_goal.json"), "w") as f:
+        json.dump(row, f, indent=2)
+    return row
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m jaxform.evaluate", description=__doc__)
-    ap.add_argument("run")
-    ap.add_argument("--protocol", default="goal", choices=["goal"])
-    ap.add_argument("--episodes", type=int, default=1000)
+    ap = argparse.ArgumentParser(prog="python -m jaxform.evaluate", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("run", help="a run directory, or one of: " + ", ".join(CONTROLLERS))
+    ap.add_argument("--protocol", default="goal", choices=PROTOCOLS)
+    ap.add_argument("--episodes", type=int, default=None, help="per case (default: the paper's count)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--steps", type=int, default=None, help="step limit of single-goal episodes")
     ap.add_argument("--filter", choices=["paper", "certified", "off"], default=None)
+    ap.add_argument("--config", default=None, help="for dmpc/heuristic: the env and filter sections")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    ap.add_argument("--render", type=int, default=0, metavar="K", help="GIFs of the first K episodes of each case")
+    ap.add_argument("--checkpoint", type=int, default=None, metavar="ITER", help="a run's checkpoint (default: latest)")
     args = ap.parse_args(argv)
+    if args.episodes is not None and args.episodes < 1:
+        print("error: --episodes: must be at least 1", file=sys.stderr)
+        return 2
     try:
-        res = evaluate_goal(args.run, args.episodes, args.seed, args.filter)
-    except FileNotFoundError as e:
+        res = evaluate_run(args.run, args.protocol, args.episodes, args.seed, args.filter, args.steps, args.config,
+                           args.set, args.render, checkpoint=args.checkpoint)
+    except (FileNotFoundError, cfg_mod.ConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    print(json.dumps(res, indent=2))
-    print(f"results: {os.path.abspath(os.path.join(args.run, 'eval_goal.json'))}")
+    print(markdown(res), end="")
+    print(f"{args.protocol}, filter {res['filter']}: {res['wall_s']:.0f} s")
+    print("results: " + ", ".join(os.path.abspath(x) for x in res["paths"]))
     return 0
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import jax
 
 from .agents import masac
@@ -22,13 +24,15 @@ def actor_fn(actor_params, sections):
     return act
 
 
-def load_params(run_dir: str, seed: int = 0):
+def load_params(run_dir: str, seed: int = 0, checkpoint: int | None = None):
+    """The actor parameters of `seed` at the latest checkpoint (or the one saved at iteration `checkpoint`)."""
     from . import train
 
     sections = train.load_sections(run_dir)
-    path = train.latest_checkpoint(run_dir)
-    if path is None:
-        raise FileNotFoundError(f"no checkpoint in {run_dir}")
+    path = train.latest_checkpoint(run_dir) if checkpoint is None else os.path.join(train.checkpoint_dir(run_dir),
+                                                                                   str(checkpoint))
+    if path is None or not os.path.isdir(path):
+        raise FileNotFoundError(f"no checkpoint {'' if checkpoint is None else checkpoint} in {run_dir}")
     ts = train.restore(path, train.init_seeds(sections))
     return jax.tree.map(lambda x: x[seed], ts.learner.actor), sections
 

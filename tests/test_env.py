@@ -235,3 +235,20 @@ def test_config_errors_name_the_key(tmp_path):
         config.load_dict({}, ["env.max_steps=0"])
     cfg = config.load_dict({"env": {"dt": 1}}, ["env.n_robots=5"])
     assert cfg["env"].n_robots == 5 and isinstance(cfg["env"].dt, float)
+
+
+def test_progress_term_is_the_centroids_progress_by_hand(state_factory):
+    p = P3.replace(w_progress=40.0)
+    pose = tri(1.0)
+    pose[:, 2] = 0.0  # all facing +x, towards the target
+    s = state_factory(p, pose, target=(3.0, 0.0), d_ref=1.0)
+    a = jnp.array([[0.6, 0.0], [0.3, 0.0], [0.0, 0.0]])
+    _, s2, reward, _, _, info = env.step(jax.random.PRNGKey(0), s, a, p)
+    before = np.linalg.norm(pose[:, :2].mean(0) - [3.0, 0.0])
+    after = np.linalg.norm(np.asarray(s2.pose[:, :2]).mean(0) - [3.0, 0.0])
+    # The centroid moves (0.06 + 0.03) / 3 m along x, towards the target.
+    assert before - after == pytest.approx(0.03, abs=1e-3)
+    np.testing.assert_allclose(np.asarray(info["r_progress"]), 40.0 * (before - after), rtol=1e-4)
+    assert float(env.step(jax.random.PRNGKey(0), s, a, P3)[5]["r_progress"][0]) == 0.0  # off by default
+    with pytest.raises(env.ParamsError, match="env.w_progress"):
+        env.check_env_params(P3.replace(w_progress=-1.0))

@@ -20,7 +20,7 @@ from .observation import centroid, neighbours, observe, scan
 from .params import EnvParams
 from .state import EnvState
 
-REWARD_TERMS = ("r_goal", "r_collision", "r_formation", "r_centroid", "r_filter", "r_obstacle")
+REWARD_TERMS = ("r_goal", "r_collision", "r_formation", "r_centroid", "r_progress", "r_filter", "r_obstacle")
 
 
 def _pair_sum(x: jax.Array) -> jax.Array:
@@ -130,6 +130,7 @@ def step(key: chex.PRNGKey, state: EnvState, action: jax.Array, params: EnvParam
     failed = collided | stuck  # (N,)
     c = centroid(pose)
     d_ct = safe_norm(c - s.target)
+    d_ct_prev = safe_norm(centroid(state.pose) - state.target)  # same target: it respawns below
     goal = d_ct < p.goal_radius
 
     # --- targets and termination ---
@@ -158,6 +159,7 @@ def step(key: chex.PRNGKey, state: EnvState, action: jax.Array, params: EnvParam
     dense = {
         "r_formation": -p.w_formation * _pair_sum(jnp.where(dev > p.formation_tol, dev, 0.0)),
         "r_centroid": -p.w_centroid * jnp.broadcast_to(d_ct, (n,)),
+        "r_progress": p.w_progress * jnp.broadcast_to(d_ct_prev - d_ct, (n,)),
         "r_filter": -p.w_filter * _pair_sum(jnp.abs(proposed - applied)),
         "r_obstacle": -p.w_obstacle * jnp.maximum(p.obstacle_safe - d_obs, 0.0),
     }

@@ -59,18 +59,13 @@ def _bounds(p: FilterParams):
     return jnp.array([p.v_min, -p.w_max]), jnp.array([p.v_max, p.w_max])
 
 
-def preconditioner(a, x0, points, p: FilterParams) -> jax.Array:
-    """(T, 2) diagonal Gauss-Newton curvature of the cost at the start iterate.
+def gauss_newton_diagonal(a, h, reg, dt: float) -> jax.Array:
+    """(T, 2) diagonal Gauss-Newton curvature for controls a (T, 2) of a unicycle rollout whose
+    predicted positions k = 0..T carry curvature h (T+1,); reg (T, 2) is the controls' own.
 
     Control k moves every later position: by dt per unit v, and by about v dt^2 (j - k) per unit
-    w at step j. Each closeness term has curvature (20)^2 D e^(-20 d) in d. Summing those over
-    j > k gives the diagonal; the box penalty adds 2 box_weight where it is active.
+    w at step j. Summing h over j > k gives the diagonal. Shared by the filter and the DMPC baseline.
     """
-    xs = rollout(x0, a, p.dt)
-    c2 = (2.0 * p.exp_scale) ** 2
-    h = c2 * _closeness(xs[:, :2], points, p)  # (T+1,) curvature at each predicted state
-    near_box = (jnp.abs(xs[:, 0]) > p.state_box - 0.1) | (jnp.abs(xs[:, 1]) > p.state_box - 0.1)
-    h = h + 2.0 * p.box_weight * near_box
     t = a.shape[0]
     # Sums over later states j > k as reverse prefix sums: under vmap a (T, T+1) matmul is an
     # unfused batched dot_general on CPU. sum_{j>k} (j - k)^2 h_j = S2 - 2k S1 + k^2 S0.
@@ -78,27 +73,44 @@ def preconditioner(a, x0, points, p: FilterParams) -> jax.Array:
     later = lambda x: jnp.cumsum(x[::-1])[::-1][1:]  # noqa: E731  (T,) sums over j > k
     s0, s1, s2 = later(h), later(j * h), later(j * j * h)
     k = jnp.arange(t, dtype=a.dtype)
-    hv = s0 * p.dt ** 2
-    lever = jnp.maximum(a[:, 0], 0.1) * p.dt * p.dt
+    hv = s0 * dt ** 2
+    lever = jnp.maximum(a[:, 0], 0.1) * dt * dt
     hw = lever ** 2 * (s2 - 2.0 * k * s1 + k * k * s0)
-    reg = jnp.broadcast_to(2.0 * jnp.asarray(p.r), (t, 2)).at[0].add(2.0 * jnp.asarray(p.r0))
     return reg + jnp.stack([hv, hw], -1) + 1e-6
+
+
+def preconditioner(a, x0, points, p: FilterParams) -> jax.Array:
+    """(T, 2) diagonal Gauss-Newton curvature of the filter's cost at the start iterate.
+
+    Each closeness term has curvature (20)^2 D e^(-20 d) in d; the box penalty adds 2 box_weight
+    where it is active.
+    """
+    xs = rollout(x0, a, p.dt)
+    c2 = (2.0 * p.exp_scale) ** 2
+    h = c2 * _closeness(xs[:, :2], points, p)  # (T+1,) curvature at each predicted state
+    near_box = (jnp.abs(xs[:, 0]) > p.state_box - 0.1) | (jnp.abs(xs[:, 1]) > p.state_box - 0.1)
+    h = h + 2.0 * p.box_weight * near_box
+    reg = jnp.broadcast_to(2.0 * jnp.asarray(p.r), a.shape).at[0].add(2.0 * jnp.asarray(p.r0))
+    return gauss_newton_diagonal(a, h, reg, p.dt)
+
+
+def projected_nesterov(grad, a0, scale, lo, hi, iterations: int):
+    """`iterations` Nesterov steps a <- clip(y - scale * grad(y), lo, hi) from a0 (T, 2)."""
+    def body(carry, i):
+        a, a_prev = carry
+        y = a + (i / (i + 3.0)) * (a - a_prev)  # Nesterov extrapolation
+        return (jnp.clip(y - scale * grad(y), lo, hi), a), None
+
+    (a, _), _ = jax.lax.scan(body, (a0, a0), jnp.arange(iterations, dtype=a0.dtype))
+    return a
 
 
 def solve(x0, a_rl, points, warm, p: FilterParams):
     """K projected Nesterov steps from `warm` (T, 2). Returns (a (T, 2), cost, residual)."""
     lo, hi = _bounds(p)
-    grad = jax.grad(cost)
     a0 = jnp.clip(warm, lo, hi)
     scale = p.step / preconditioner(a0, x0, points, p)
-
-    def body(carry, i):
-        a, a_prev = carry
-        y = a + (i / (i + 3.0)) * (a - a_prev)  # Nesterov extrapolation
-        a_new = jnp.clip(y - scale * grad(y, x0, a_rl, points, p), lo, hi)
-        return (a_new, a), None
-
-    (a, _), _ = jax.lax.scan(body, (a0, a0), jnp.arange(p.iterations, dtype=a0.dtype))
+    a = projected_nesterov(lambda y: jax.grad(cost)(y, x0, a_rl, points, p), a0, scale, lo, hi, p.iterations)
     # One value-and-gradient at the end (a separate forward-only cost is slower on CPU than both).
     j, g = jax.value_and_grad(cost)(a, x0, a_rl, points, p)
     # Projected-gradient residual: zero exactly at a KKT point of the box-constrained problem.

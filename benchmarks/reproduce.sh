@@ -1,0 +1,52 @@
+#!/usr/bin/env bash
+# Regenerate docs/reproduction.md from scratch: train every agent of the paper's table sims through
+# both curriculum stages, evaluate every protocol, write the report.
+#
+#   bash benchmarks/reproduce.sh                 # the full budget: SEEDS=3, the configs' iterations
+#   SEEDS=1 SCALE=0.25 bash benchmarks/reproduce.sh   # a quarter of the iterations, one seed
+#
+# Expected run time on the 2-core CPU of docs/ (AMD EPYC, ~40 training iterations/s per seed with the
+# paper's networks, 64 environments): stage 1 = 120k iterations ~ 50 min per seed, stage 2 = 60k ~ 25 min.
+# Six trained agents x 2 stages x 3 seeds ~ 6 x 75 min x 3 ~ 23 h, plus evaluation (~1 h). With
+# SEEDS=1 SCALE=0.25 about 2 h. On a GPU the seeds vmap at little extra cost.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ROOT=${ROOT:-runs/repro}
+SEEDS=${SEEDS:-3}
+SCALE=${SCALE:-1}
+iters() { python -c "import yaml,sys; c=yaml.safe_load(open('$1'))['train']; s=c['segment']; print(max(s, int(c['iterations']*$SCALE)//s*s))"; }
+I1=$(iters configs/paper_stage1.yaml)
+I2=$(iters configs/paper_stage2.yaml)
+
+train() {  # name, then --set overrides shared by both stages
+  local name=$1; shift
+  [ -d "$ROOT/${name}_stage1/checkpoints" ] || python -m jaxform.train --config configs/paper_stage1.yaml \
+    --set train.out="$ROOT" --set train.name="${name}_stage1" --set train.seeds="$SEEDS" --set train.iterations="$I1" "$@"
+  [ -d "$ROOT/${name}_stage2/checkpoints" ] || python -m jaxform.train --config configs/paper_stage2.yaml \
+    --set train.out="$ROOT" --set train.name="${name}_stage2" --set train.seeds="$SEEDS" --set train.iterations="$I2" \
+    --set train.init_from="$ROOT/${name}_stage1" "$@"
+}
+
+train ours
+train ours_nofilter --set filter.mode=off
+train masac --set agent.critic=central --set filter.mode=off
+train masac_filter --set agent.critic=central
+train maddpg --set agent.algorithm=maddpg --set agent.critic=central --set filter.mode=off
+train maddpg_filter --set agent.algorithm=maddpg --set agent.critic=central
+
+ev() { python -m jaxform.evaluate "$@"; }
+for p in goal goal_obstacles spath; do
+  ev "$ROOT/ours_stage2" --protocol $p --filter paper
+  ev "$ROOT/ours_stage2" --protocol $p --filter off
+  ev "$ROOT/masac_stage2" --protocol $p --filter off
+  ev "$ROOT/maddpg_stage2" --protocol $p --filter off
+  ev "$ROOT/masac_filter_stage2" --protocol $p --filter paper
+  ev "$ROOT/maddpg_filter_stage2" --protocol $p --filter paper
+  ev dmpc --config configs/paper_stage1.yaml --set train.out="$ROOT" --protocol $p --filter off
+done
+ev "$ROOT/ours_stage2" --protocol spath --filter paper --episodes 120 --render 1
+for p in configs configs_obstacles more_obstacles generalisation; do
+  ev "$ROOT/ours_stage2" --protocol $p --filter paper
+done
+ev "$ROOT/ours_stage2" --protocol configs --filter paper --render 1
+python -m jaxform.report --root "$ROOT" --out docs/reproduction.md --notes docs/reproduction_notes.md

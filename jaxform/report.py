@@ -1,0 +1,259 @@
+"""`python -m jaxform.report --root runs/repro --out docs/reproduction.md`: our numbers beside the paper's.
+
+Reads what `benchmarks/reproduce.sh` leaves under ROOT:
+  ROOT/<agent>_stage1/, ROOT/<agent>_stage2/   training runs (metrics_seed*.csv, config.yaml, eval/)
+  ROOT/dmpc/eval/                              the DMPC controller's evaluations
+  ROOT/<dir>/eval/<protocol>_<filter>.json     written by `python -m jaxform.evaluate`
+and writes one markdown page: the paper's tables with our numbers beside them, the training-curve
+figures, the GIFs, and for every number its command, budget, wall-clock time and machine. Missing
+pieces are reported as "not run", never filled in.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import glob
+import json
+import os
+import platform
+import shutil
+import sys
+from typing import Optional
+
+# Table sims rows: (label, agent, filter at evaluation). Agents trained without the filter are
+# evaluated without it, as in the paper.
+SIMS_ROWS = (("Ours", "ours", "paper"), ("MASAC", "masac", "off"), ("MADDPG", "maddpg", "off"),
+             ("DMPC", "dmpc", "off"), ("Ours without filter", "ours", "off"),
+             ("MASAC + filter", "masac_filter", "paper"), ("MADDPG + filter", "maddpg_filter", "paper"))
+
+# ../shared/spec.md (paper table sims): no obstacles (success, collisions, timeout) %, with obstacles,
+# S-path (goals reached %, time s, collisions, formation error m).
+PAPER_SIMS = {
+    "Ours": ((99.5, 0, 0.5), (96.2, 0, 3.8), (100, 108.9, 0, 0.39)),
+    "MASAC": ((58, 8.9, 33.1), (51.8, 26.3, 21.9), (75.8, 134.6, 2.8, 1.25)),
+    "MADDPG": ((9.5, 57.7, 32.8), (6.6, 81.5, 11.9), (12.4, 118.9, 4.16, 4.05)),
+    "DMPC": ((13.9, 0, 86.1), (6.9, 0, 93.1), (13.4, 162.7, 0, 0.13)),
+    "Ours without filter": ((98.6, 1.4, 0), (96, 2.5, 1.5), (93.7, 112.4, 0.45, 0.42)),
+    "MASAC + filter": ((67.7, 0, 32.3), (60.3, 0, 39.7), (79.9, 129.5, 0, 0.98)),
+    "MADDPG + filter": ((10.4, 0, 89.6), (7.6, 0, 92.4), (13.1, 164.9, 0, 3.56)),
+}
+PAPER_MORE_OBST = {"4 static": 90.3, "5 static": 86.7, "6 static": 83.8, "7 static": 82.3, "8 static": 71.4,
+                   "3 dynamic": 81.4, "4 dynamic": 71.3}  # success %, zero collisions
+PAPER_GENER = {3: 99, 4: 97, 5: 91, 6: 79, 7: 76, 8: 70}  # success %, zero collisions
+PAPER_CONFIGS = "100% goals reached, 0 collisions in every configuration (real robots, 2 runs each)"
+PAPER_CONFIG_OBST = "obstacle tests 100% success, 0 collisions; S-path 100% goals, 143.2 ± 5.7 s, 0 collisions, 0.34 m"
+
+NOT_RUN = "not run"
+
+
+def agent_dir(root: str, agent: str) -> Optional[str]:
+    """The agent's final run: stage 2 if it exists, else stage 1 (dmpc: its own directory)."""
+    for name in ((agent,) if agent == "dmpc" else (f"{agent}_stage2", f"{agent}_stage1")):
+        d = os.path.join(root, name)
+        if os.path.isdir(d):
+            return d
+    return None
+
+
+def load_eval(root: str, agent: str, protocol: str, filt: str) -> Optional[dict]:
+    d = agent_dir(root, agent)
+    path = d and os.path.join(d, "eval", f"{protocol}_{filt}.json")
+    if not path or not os.path.exists(path):
+        return None
+    with open(path) as f:
+        res = json.load(f)
+    res["path"] = path
+    return res
+
+
+def training_summary(run: str) -> Optional[dict]:
+    """Budget and wall-clock of a training run, from its config and metrics."""
+    files = sorted(glob.glob(os.path.join(run, "metrics_seed*.csv")))
+    if not files:
+        return None
+    with open(files[0]) as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return None
+    last = rows[-1]
+    return {"run": run, "seeds": len(files), "env_steps": int(float(last["env_steps"])),
+            "wall_s": float(last["wall_s"]), "iteration": int(float(last["iteration"]))}
+
+
+def pct(x) -> str:
+    return f"{100 * x:.1f}%"
+
+
+def _sims_cells(res_goal, res_obst, res_path):
+    cells = []
+    for r in (res_goal, res_obst):
+        if r is None:
+            cells += [NOT_RUN] * 3
+        else:
+            row = r["rows"][0]
+            cells += [pct(row["success"]), pct(row["collision"]), pct(row["timeout"])]
+    if res_path is None:
+        cells += [NOT_RUN] * 4
+    else:
+        row = res_path["rows"][0]
+        cells += [pct(row["goals_reached"]), f"{row['time_s']:.1f} ± {row['time_std_s']:.1f}",
+                  f"{row['collisions_per_test']:.2f}", f"{row['formation_error_m']:.2f} ± {row['formation_error_std_m']:.2f}"]
+    return cells
+
+
+def sims_table(root: str) -> list:
+    head = ["agent", "no obst: success", "colls", "timeout", "with obst: success", "colls", "timeout",
+            "S-path: goals", "time (s)", "colls / test", "form. err (m)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for label, agent, filt in SIMS_ROWS:
+        ours = _sims_cells(*(load_eval(root, agent, p, filt) for p in ("goal", "goal_obstacles", "spath")))
+        paper = PAPER_SIMS[label]
+        ref = [f"{v}%" for v in paper[0]] + [f"{v}%" for v in paper[1]] + [f"{paper[2][0]}%", str(paper[2][1]),
+                                                                          str(paper[2][2]), str(paper[2][3])]
+        lines.append("| " + " | ".join([f"**{label}**"] + [f"{o} ({r})" for o, r in zip(ours, ref)]) + " |")
+    return lines
+
+
+def rows_table(res: Optional[dict], paper: Optional[dict] = None, key=lambda r: r["case"]) -> list:
+    if res is None:
+        return [f"_{NOT_RUN}_"]
+    head = ["case", "success", "collision", "timeout", "time (s)", "formation error (m)"] + (["paper success"] if paper else [])
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in res["rows"]:
+        cells = [r["case"], pct(r["success"]), pct(r["collision"]), pct(r["timeout"]), f"{r['time_s']:.1f}",
+                 f"{r['formation_error_m']:.2f}"]
+        if paper:
+            ref = paper.get(key(r))
+            cells.append(f"{ref}%" if ref is not None else "")
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def provenance(root: str) -> list:
+    """Every evaluation file with its command inputs and wall-clock, and every training run's budget."""
+    lines = ["| file | agent | protocol | filter | episodes | seed | wall (s) |", "|---|---|---|---|---|---|---|"]
+    for path in sorted(glob.glob(os.path.join(root, "*", "eval", "*.json"))):
+        with open(path) as f:
+            r = json.load(f)
+        n = sum(row["episodes"] for row in r.get("rows", []))
+        lines.append(f"| {os.path.relpath(path, root)} | {r.get('agent', '')} | {r['protocol']} | {r['filter']} | "
+                     f"{n} | {r['seed']} | {r.get('wall_s', float('nan')):.0f} |")
+    lines += ["", "| training run | seeds | env steps | iterations | wall (s) |", "|---|---|---|---|---|"]
+    for run in sorted(glob.glob(os.path.join(root, "*_stage*"))):
+        t = training_summary(run)
+        if t:
+            lines.append(f"| {os.path.basename(run)} | {t['seeds']} | {t['env_steps']:,} | {t['iteration']:,} | "
+                         f"{t['wall_s']:.0f} |")
+    return lines
+
+
+def figures(root: str, fig_dir: str) -> list:
+    """Training curves with vs without the filter (paper fig. filter, mpc_rews) and the GIFs."""
+    from . import plot
+
+    os.makedirs(fig_dir, exist_ok=True)
+    lines = []
+    for stage in ("stage1", "stage2"):
+        runs = [os.path.join(root, f"{a}_{stage}") for a in ("ours", "ours_nofilter")]
+        runs = [r for r in runs if glob.glob(os.path.join(r, "metrics_seed*.csv"))]
+        if not runs:
+            lines.append(f"- training curves, {stage}: _{NOT_RUN}_")
+            continue
+        out = plot.plot(runs, os.path.join(fig_dir, f"repro_curves_{stage}.png"))
+        lines.append(f"- training curves, {stage} (" + ", ".join(os.path.basename(r) for r in runs) +
+                     f"): ![{stage}](figures/{os.path.basename(out)})")
+    d = agent_dir(root, "ours")
+    gifs = sorted(glob.glob(os.path.join(d, "eval", "*.gif"))) if d else []
+    for g in gifs:
+        dst = os.path.join(fig_dir, "repro_" + os.path.basename(g))
+        shutil.copyfile(g, dst)
+        lines.append(f"- ![{os.path.basename(g)}](figures/{os.path.basename(dst)})")
+    if not gifs:
+        lines.append(f"- GIFs of the five configurations and an S-path: _{NOT_RUN}_")
+    return lines
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            names = [line.split(":", 1)[1].strip() for line in f if line.startswith("model name")]
+        cpu = names[0] if names else cpu
+    except OSError:
+        pass
+    import jax
+
+    return f"{cpu}, {os.cpu_count()} cores, {platform.platform()}, jax {jax.__version__} ({jax.default_backend()})"
+
+
+def report(root: str, out: str, notes: Optional[str] = None) -> str:
+    fig_dir = os.path.join(os.path.dirname(os.path.abspath(out)), "figures")
+    ours = agent_dir(root, "ours")
+    ev = lambda p, f="paper": load_eval(root, "ours", p, f)  # noqa: E731
+    parts = [
+        "# Reproduction of Dawood et al. (RA-L 2025), generated by `python -m jaxform.report`",
+        "",
+        f"Generated from `{root}` on {machine()}. Every cell is `ours (paper)`; \"{NOT_RUN}\" means the run or",
+        "evaluation that fills it is missing from the root. Regenerate everything with `benchmarks/reproduce.sh`.",
+        "",
+        "## Table sims (1,000 single-goal trials without and with obstacles; 120 S-path tests)",
+        "",
+        *sims_table(root),
+        "",
+        "## Table configs: the five start configurations (ours, empty arena)",
+        "",
+        f"Paper: {PAPER_CONFIGS}.",
+        "",
+        *rows_table(ev("configs")),
+        "",
+        "## Table config_obst: the five start configurations among obstacles, and the S-path",
+        "",
+        f"Paper: {PAPER_CONFIG_OBST}.",
+        "",
+        *rows_table(ev("configs_obstacles")),
+        "",
+        "## Table more_obst: 4-8 mixed static obstacles, 3 and 4 dynamic ones",
+        "",
+        *rows_table(ev("more_obstacles"), PAPER_MORE_OBST),
+        "",
+        "## Table gener: 3-8 robots (100 episodes each)",
+        "",
+        *rows_table(ev("generalisation"), PAPER_GENER, key=lambda r: r["n_robots"]),
+        "",
+        "## Figures",
+        "",
+        *figures(root, fig_dir),
+        "",
+        "## Provenance: every evaluation and training run in the root",
+        "",
+        *provenance(root),
+        "",
+        f"Final agent used for \"Ours\": `{ours or NOT_RUN}`.",
+        "",
+    ]
+    if notes and os.path.exists(notes):
+        with open(notes) as f:
+            parts += ["", f.read()]
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    with open(out, "w") as f:
+        f.write("\n".join(parts))
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m jaxform.report", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--root", default="runs/repro")
+    ap.add_argument("--out", default="docs/reproduction.md")
+    ap.add_argument("--notes", default="docs/reproduction_notes.md", help="hand-written discussion appended")
+    args = ap.parse_args(argv)
+    if not os.path.isdir(args.root):
+        print(f"error: --root: no directory {args.root}", file=sys.stderr)
+        return 2
+    print(f"results: {os.path.abspath(report(args.root, args.out, args.notes))}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,215 @@
+"""Evaluation protocols: bookkeeping on scripted policies with known outcomes, and the DMPC baseline."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxform import env, evaluate
+from jaxform.agents.dmpc import controller
+from jaxform.env.observation import column, observe, scan
+from jaxform.safety.params import FilterParams
+
+P = env.EnvParams()
+OFF = FilterParams(mode="off", iterations=2)
+
+
+def straight(p):
+    """Full speed, no turning: hits a wall within 10 m / 0.075 m per step."""
+    return lambda obs: jnp.broadcast_to(jnp.array([p.v_max, 0.0]), (obs.shape[0], 2))
+
+
+def stop(p):
+    """Never moves: every robot is stuck after stuck_steps."""
+    return lambda obs: jnp.zeros((obs.shape[0], 2))
+
+
+def circle(p):
+    """Drives small circles (0.2 m radius): never stuck, never near a target."""
+    return lambda obs: jnp.broadcast_to(jnp.array([0.15, p.w_max]), (obs.shape[0], 2))
+
+
+def translate(p):
+    """For N = 3: each robot drives to its slot p_i + (target - centroid); the centroid is the mean of
+    itself and its two neighbours, all in its observation, so the formation translates to the target."""
+    def vec(obs, d, a):
+        return obs[:, column(p, d), None] * jnp.stack([jnp.cos(obs[:, column(p, a)]), jnp.sin(obs[:, column(p, a)])], -1)
+
+    def act(obs):
+        nbrs = vec(obs, "d_nbr_prev", "a_nbr_prev") + vec(obs, "d_nbr_next", "a_nbr_next")
+        slot = vec(obs, "d_target", "a_target") - nbrs / 3.0
+        bearing = jnp.arctan2(slot[:, 1], slot[:, 0])
+        v = jnp.clip(jnp.linalg.norm(slot, axis=-1), 0.0, p.v_max) * jnp.clip(jnp.cos(bearing), 0.2, 1.0)
+        return jnp.stack([v, jnp.clip(2.0 * bearing, -p.w_max, p.w_max)], -1)
+
+    return act
+
+
+def run(case, act, fp=OFF, key=0):
+    fn = jax.jit(lambda k: evaluate.run_episodes(k, act, case.params, fp, case.episodes, case.steps, case.path_tests))
+    rec = fn(jax.random.PRNGKey(key))
+    return rec, evaluate.summarise(case, rec)
+
+
+def single(episodes=8, steps=300, **kw):
+    c = evaluate.cases("goal", P, episodes, steps)[0]
+    return evaluate.Case(c.label, c.params.replace(**kw), episodes, steps)
+
+
+def test_a_policy_that_drives_into_the_wall_collides_every_time():
+    rec, row = run(single(), straight(P))
+    assert row["collision"] == 1.0 and row["success"] == 0.0 and row["timeout"] == 0.0
+    assert np.all(np.asarray(rec["length"]) < 5.0 / (P.v_max * P.dt) * 1.5)
+    assert row["min_clearance_m"] < P.collision_dist
+
+
+def test_a_policy_that_stalls_times_out_stuck_after_stuck_steps():
+    rec, row = run(single(), stop(P))
+    assert row["timeout"] == 1.0 and row["stuck"] == 1.0 and row["collision"] == 0.0
+    np.testing.assert_array_equal(np.asarray(rec["length"]), P.stuck_steps)
+    assert np.isnan(row["time_s"])
+
+
+def test_a_policy_that_reaches_the_target_succeeds_and_its_times_are_episode_lengths():
+    case = single(episodes=32, steps=400, start="in_formation")
+    rec, row = run(case, translate(case.params), FilterParams(mode="certified", iterations=5))
+    out = np.asarray(rec["outcome"])
+    assert row["collision"] == 0.0  # the certified filter
+    assert row["success"] >= 0.8
+    ok = out == evaluate.SUCCESS
+    assert row["time_s"] == pytest.approx(np.mean(np.asarray(rec["length"])[ok]) * P.dt, rel=1e-6)
+    assert row["success"] + row["collision"] + row["timeout"] == pytest.approx(1.0)
+
+
+def test_records_match_an_unbatched_replay_step_by_step():
+    # An independent count: step one episode in Python and find its first end by hand.
+    case = single(episodes=6, steps=300, start="random")
+    act = translate(case.params)
+    rec, _ = run(case, act, key=3)
+    keys = jax.random.split(jax.random.PRNGKey(3), case.episodes)
+    step = jax.jit(lambda k, s, a: env.step(k, s, a, case.params))
+    for e in range(case.episodes):
+        k0, k1 = jax.random.split(keys[e])
+        obs, s = env.reset(k0, case.params)
+        form = []
+        for t, kk in enumerate(jax.random.split(k1, case.steps)):
+            obs, s, _, term, trunc, info = step(kk, s, act(obs))
+            form.append(float(info["formation_error"]))
+            if bool(term | trunc):
+                want = (evaluate.COLLISION if bool(info["collision"]) else
+                        evaluate.SUCCESS if bool(info["goal_reached"]) else evaluate.TIMEOUT)
+                break
+        assert int(rec["outcome"][e]) == want
+        assert int(rec["length"][e]) == t + 1
+        assert float(rec["formation_error"][e]) == pytest.approx(np.mean(form), rel=1e-4)
+
+
+def test_spath_counts_target_timeouts_and_goals():
+    case = evaluate.cases("spath", P, 4)[0]
+    rec, row = run(case, circle(P))
+    goals, timeouts = np.asarray(rec["goals"]), np.asarray(rec["target_timeouts"])
+    # Circling never gets stuck: every target is either reached (by chance) or times out.
+    np.testing.assert_array_equal(goals + timeouts, case.params.path_len)
+    assert timeouts.sum() >= 3 * case.params.path_len
+    np.testing.assert_array_equal(np.asarray(rec["outcome"]), evaluate.SUCCESS)  # the path was completed
+    never = timeouts == case.params.path_len
+    np.testing.assert_array_equal(np.asarray(rec["length"])[never], case.params.path_len * case.params.target_steps)
+    assert row["goals_reached"] == pytest.approx(goals.sum() / (4 * case.params.path_len))
+    assert row["target_timeouts"] == timeouts.sum()
+    # The formation translating along the path reaches targets; every test is a different path/start.
+    case = evaluate.Case(case.label, case.params, 16, case.steps, True)
+    rec, row = run(case, translate(P), FilterParams(mode="certified", iterations=5))
+    assert row["goals_reached"] > 0.25 and row["collisions_per_test"] == 0.0
+    assert np.all(np.asarray(rec["goals"]) + np.asarray(rec["target_timeouts"]) <= case.params.path_len)
+
+
+def test_protocols_cover_the_papers_tables():
+    labels = {p: [c.label for c in evaluate.cases(p, P)] for p in evaluate.PROTOCOLS}
+    assert [c.episodes for c in evaluate.cases("goal", P)] == [1000]
+    assert evaluate.cases("spath", P)[0].episodes == 120
+    assert labels["configs"] == ["in_formation", "three_corners", "centerline", "collinear", "face_to_face"]
+    assert labels["more_obstacles"] == ["4 static", "5 static", "6 static", "7 static", "8 static", "3 dynamic",
+                                        "4 dynamic"]
+    assert [c.params.n_robots for c in evaluate.cases("generalisation", P)] == [3, 4, 5, 6, 7, 8]
+    for p in evaluate.PROTOCOLS:
+        for c in evaluate.cases(p, P):
+            env.check_env_params(c.params)
+    with pytest.raises(ValueError, match="protocol"):
+        evaluate.cases("nope", P)
+
+
+@pytest.mark.parametrize("radius, turn", [(2.0, 0.0), (3.0, 0.8)])
+def test_dmpc_reaches_a_target_in_an_empty_arena(radius, turn):
+    # Each DMPC tracks the centroid's target itself (paper V-B), so it succeeds when the robots close in
+    # on the target from around it: here from a triangle of the given radius, headings off by `turn`.
+    # (From a formation beside the target the lead robot takes the target's place and the centroid
+    # stays behind it: the positioning problem the paper reports for DMPC.)
+    from conftest import make_state
+    p1 = P.replace(mode="single")
+    act = controller(p1)
+    target = np.array([1.0, -0.5])
+    ang = np.array([0.3, 0.3 + 2 * np.pi / 3, 0.3 + 4 * np.pi / 3])
+    pose = np.stack([target[0] + radius * np.cos(ang), target[1] + radius * np.sin(ang), ang + np.pi + turn], -1)
+    s = make_state(p1, pose, target=tuple(target), d_ref=1.0)
+    obs, _ = observe(s, p1, scan(s, p1))
+
+    @jax.jit
+    def go(obs, s):
+        def body(c, k):
+            obs, s, done, hit = c
+            obs2, s2, _, term, trunc, info = env.step(k, s, act(obs), p1)
+            return (obs2, s2, done | info["goal_reached"], hit | (info["collision"] & ~done)), info["d_centroid_target"]
+        return jax.lax.scan(body, (obs, s, jnp.bool_(False), jnp.bool_(False)),
+                            jax.random.split(jax.random.PRNGKey(0), 300))
+
+    (_, _, reached, hit), d = go(obs, s)
+    assert bool(reached) and not bool(hit), f"closest approach {float(jnp.min(d)):.2f} m"
+
+
+def test_cli_writes_json_and_markdown(tmp_path, capsys):
+    code = evaluate.main(["heuristic", "--protocol", "goal_obstacles", "--episodes", "3", "--steps", "10",
+                          "--filter", "off", "--set", f"train.out={tmp_path}", "--set", "env.n_robots=4"])
+    assert code == 0
+    res = json.loads((tmp_path / "heuristic" / "eval" / "goal_obstacles_off.json").read_text())
+    assert [(r["n_robots"], r["episodes"]) for r in res["rows"]] == [(4, 3)]
+    assert res["rows"][0]["timeout"] == 1.0  # 10 steps are too few to reach anything
+    md = (tmp_path / "heuristic" / "eval" / "goal_obstacles_off.md").read_text()
+    assert md.count("\n") == 3 and "with obstacles" in md
+    assert evaluate.main(["heuristic", "--episodes", "0"]) == 2
+    assert evaluate.main(["heuristic", "--set", "env.n_robots=2"]) == 2
+    assert "n_robots" in capsys.readouterr().err
+
+
+def test_report_on_a_fake_run_directory(tmp_path):
+    from jaxform import report, train
+
+    root = tmp_path / "repro"
+    case = evaluate.cases("goal", P, 4)[0]
+    rec = {"outcome": np.array([1, 1, 2, 3]), "length": np.array([100, 300, 50, 500]), "goals": np.zeros(4, int),
+           "target_timeouts": np.zeros(4, int), "stuck": np.array([False, False, False, True]),
+           "formation_error": np.array([0.2, 0.4, 1.0, 0.6]), "interventions": np.zeros(4),
+           "min_clearance": np.array([0.3, 0.2, 0.1, 0.5])}
+    row = evaluate.summarise(case, rec)
+    assert row["success"] == 0.5 and row["collision"] == 0.25 and row["timeout"] == 0.25
+    assert row["time_s"] == pytest.approx(20.0) and row["formation_error_m"] == pytest.approx(0.55)
+    for agent, filt in (("ours_stage1", "paper"), ("dmpc", "off")):
+        d = root / agent / "eval"
+        d.mkdir(parents=True)
+        (d / f"goal_{filt}.json").write_text(json.dumps({"protocol": "goal", "filter": filt, "seed": 0, "rows": [row],
+                                                         "agent": agent, "wall_s": 3.0}))
+    with open(root / "ours_stage1" / "metrics_seed0.csv", "w") as f:
+        f.write(",".join(train.COLUMNS) + "\n" + ",".join(["1"] * len(train.COLUMNS)) + "\n")
+    notes = tmp_path / "notes.md"
+    notes.write_text("## Where we differ\nhand-written\n")
+    out = report.report(str(root), str(tmp_path / "docs" / "reproduction.md"), str(notes))
+    text = open(out).read()
+    ours = next(line for line in text.splitlines() if line.startswith("| **Ours**"))
+    assert "50.0% (99.5%)" in ours and "25.0% (0%)" in ours and "not run" in ours
+    dmpc = next(line for line in text.splitlines() if line.startswith("| **DMPC**"))
+    assert "50.0% (13.9%)" in dmpc
+    assert "| **MASAC** | not run (58%)" in text
+    assert "ours_stage1/eval/goal_paper.json" in text and "hand-written" in text
+    assert (tmp_path / "docs" / "figures" / "repro_curves_stage1.png").exists()
+    assert report.main(["--root", str(tmp_path / "missing")]) == 2
