@@ -86,13 +86,13 @@ def run_episodes(key, act: Callable, p: env.EnvParams, fp, episodes: int, steps:
         k0, k1 = jax.random.split(k)
         obs, s = env.reset(k0, pp)
         rec = {"outcome": jnp.int32(0), "length": jnp.int32(0), "goals": jnp.int32(0), "target_timeouts": jnp.int32(0),
-               "stuck": False, "formation_error": 0.0, "interventions": 0.0, "min_clearance": jnp.inf}
+               "stuck": False, "formation_error": 0.0, "interventions": 0.0, "min_clearance": jnp.inf, "return": 0.0}
 
         def body(c, kk):
             obs, s, warm, active, rec = c
             a_rl = act(obs)
             a, warm, finfo = filter_actions(fp, pp, s.pose, obs, a_rl, warm)
-            obs, s, _, term, trunc, info = env.step(kk, s, a, pp, a_rl)
+            obs, s, reward, term, trunc, info = env.step(kk, s, a, pp, a_rl)
             done = term | trunc
             reached = info["goal_reached"] if pp.mode == "single" else term & ~info["collision"] & ~info["stuck"]
             this = jnp.select([info["collision"], reached, done], [COLLISION, SUCCESS, TIMEOUT], 0)
@@ -104,6 +104,7 @@ def run_episodes(key, act: Callable, p: env.EnvParams, fp, episodes: int, steps:
                    "stuck": rec["stuck"] | (end & info["stuck"]),
                    "formation_error": rec["formation_error"] + active * info["formation_error"],
                    "interventions": rec["interventions"] + active * jnp.mean(finfo["changed"]),
+                   "return": rec["return"] + active * jnp.mean(reward),
                    "min_clearance": jnp.where(active, jnp.minimum(rec["min_clearance"], jnp.min(info["min_clearance"])),
                                               rec["min_clearance"])}
             return (obs, s, warm, active & ~done, new), None
@@ -127,6 +128,7 @@ def summarise(case: Case, rec: dict) -> dict:
            "formation_error_m": float(np.mean(r["formation_error"])),
            "formation_error_std_m": float(np.std(r["formation_error"])),
            "interventions": float(np.mean(r["interventions"])),
+           "return": float(np.mean(r["return"])),  # per robot, undiscounted, in the run's reward scale
            "min_clearance_m": float(np.min(r["min_clearance"]))}
     t = r["length"] * case.params.dt
     row["time_s"] = float(np.mean(t[ok])) if ok.any() else float("nan")

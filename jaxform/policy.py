@@ -25,16 +25,26 @@ def actor_fn(actor_params, sections):
 
 
 def load_params(run_dir: str, seed: int = 0, checkpoint: int | None = None):
-    """The actor parameters of `seed` at the latest checkpoint (or the one saved at iteration `checkpoint`)."""
+    """The actor parameters of `seed`: from the latest full checkpoint, or from the actors saved at
+    iteration `checkpoint` (`RUN/policies/<iteration>`, one per segment)."""
+    import orbax.checkpoint as ocp
+
     from . import train
 
     sections = train.load_sections(run_dir)
-    path = train.latest_checkpoint(run_dir) if checkpoint is None else os.path.join(train.checkpoint_dir(run_dir),
-                                                                                   str(checkpoint))
-    if path is None or not os.path.isdir(path):
-        raise FileNotFoundError(f"no checkpoint {'' if checkpoint is None else checkpoint} in {run_dir}")
-    ts = train.restore(path, train.init_seeds(sections))
-    return jax.tree.map(lambda x: x[seed], ts.learner.actor), sections
+    like = train.init_seeds(sections)
+    if checkpoint is None:
+        path = train.latest_checkpoint(run_dir)
+        if path is None:
+            raise FileNotFoundError(f"no checkpoint in {run_dir}")
+        actors = train.restore(path, like).learner.actor
+    else:
+        path = os.path.join(train.policy_dir(run_dir), str(checkpoint))
+        if not os.path.isdir(path):
+            raise FileNotFoundError(f"no policy saved at iteration {checkpoint} in {run_dir}")
+        with ocp.StandardCheckpointer() as ck:
+            actors = ck.restore(path, jax.tree.map(ocp.utils.to_shape_dtype_struct, like.learner.actor))
+    return jax.tree.map(lambda x: x[seed], actors), sections
 
 
 def load(run_dir: str, seed: int = 0):

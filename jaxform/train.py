@@ -177,12 +177,26 @@ def _flat(tree) -> dict:
     return {jax.tree_util.keystr(k): v for k, v in leaves if np.size(v) > 0}
 
 
-def save(run_dir: str, ts: TrainState):
-    """An orbax checkpoint of the full training state, named by its iteration."""
+def save(run_dir: str, ts: TrainState, keep: int = 0):
+    """An orbax checkpoint of the full training state, named by its iteration, and a small one of the
+    actors alone (`policies/<iteration>`, kept for every segment, for evaluating the learning curve).
+    With keep > 0 only the latest `keep` full checkpoints stay (each holds the replay buffer)."""
+    import shutil
+
     import orbax.checkpoint as ocp
 
+    it = str(int(np.asarray(ts.iteration)[0]))
     with ocp.StandardCheckpointer() as ck:
-        ck.save(os.path.join(checkpoint_dir(run_dir), str(int(np.asarray(ts.iteration)[0]))), _flat(ts), force=True)
+        ck.save(os.path.join(checkpoint_dir(run_dir), it), _flat(ts), force=True)
+        ck.save(os.path.join(policy_dir(run_dir), it), ts.learner.actor, force=True)
+    if keep > 0:
+        d = checkpoint_dir(run_dir)
+        for old in sorted((int(x) for x in os.listdir(d) if x.isdigit()))[:-keep]:
+            shutil.rmtree(os.path.join(d, str(old)))
+
+
+def policy_dir(run_dir: str) -> str:
+    return os.path.abspath(os.path.join(run_dir, "policies"))
 
 
 def latest_checkpoint(run_dir: str) -> str | None:
@@ -252,7 +266,7 @@ def train(sections, run_dir: str, resume: bool = False, progress: bool = True, l
         start = int(np.asarray(ts.iteration)[0])
         ts, metrics = segment(ts)
         write_metrics(run_dir, metrics, tc, start, time.perf_counter() - t0, log_every)
-        save(run_dir, ts)
+        save(run_dir, ts, tc.keep_checkpoints)
     if progress:
         print()
     return ts

@@ -23,6 +23,7 @@ class TrainConfig:
     init_from: str = struct.field(pytree_node=False, default="")  # a run whose agents this one starts from
     eval_episodes: int = struct.field(pytree_node=False, default=200)  # single-goal trials at the end
     eval_steps: int = struct.field(pytree_node=False, default=500)
+    keep_checkpoints: int = struct.field(pytree_node=False, default=2)  # full states kept (0: all)
 
 
 def check_train(c: TrainConfig) -> TrainConfig:
@@ -35,6 +36,7 @@ def check_train(c: TrainConfig) -> TrainConfig:
     req(c.iterations % c.segment == 0, "segment", f"must divide train.iterations ({c.iterations})")
     req(c.updates_per_iteration >= 0, "updates_per_iteration", "must be non-negative")
     req(c.warmup >= 0, "warmup", "must be non-negative")
+    req(c.keep_checkpoints >= 0, "keep_checkpoints", "must be non-negative (0 keeps all)")
     req(c.buffer_size >= c.envs, "buffer_size", "must hold at least one iteration of transitions")
     return c
 

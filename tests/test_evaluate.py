@@ -190,7 +190,7 @@ def test_report_on_a_fake_run_directory(tmp_path):
     rec = {"outcome": np.array([1, 1, 2, 3]), "length": np.array([100, 300, 50, 500]), "goals": np.zeros(4, int),
            "target_timeouts": np.zeros(4, int), "stuck": np.array([False, False, False, True]),
            "formation_error": np.array([0.2, 0.4, 1.0, 0.6]), "interventions": np.zeros(4),
-           "min_clearance": np.array([0.3, 0.2, 0.1, 0.5])}
+           "min_clearance": np.array([0.3, 0.2, 0.1, 0.5]), "return": np.array([1.0, 2.0, -3.0, 4.0])}
     row = evaluate.summarise(case, rec)
     assert row["success"] == 0.5 and row["collision"] == 0.25 and row["timeout"] == 0.25
     assert row["time_s"] == pytest.approx(20.0) and row["formation_error_m"] == pytest.approx(0.55)

@@ -97,7 +97,11 @@ def test_buffer_wraps_around():
     assert set(np.unique(np.asarray(s["x"]))) <= {1.0, 2.0}
 
 
-def test_a_run_compiles_its_training_program_once(tmp_path, monkeypatch):
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """Two seeds: run a uninterrupted (4 iterations, 2 segments, traces counted); run b stopped after
+    one segment, then resumed. Shared by the tests below: each training program compile costs ~15 s."""
+    root = tmp_path_factory.mktemp("runs")
     traces = []
     real = train.make_iteration
 
@@ -110,36 +114,53 @@ def test_a_run_compiles_its_training_program_once(tmp_path, monkeypatch):
 
         return wrapped
 
-    monkeypatch.setattr(train, "make_iteration", counting)
-    s = tiny_sections(iterations=6, segment=2)
-    ts = train.train(s, str(tmp_path / "run"), progress=False)
-    assert int(np.asarray(ts.iteration)[0]) == 6
-    assert len(traces) == 1  # three segments, one trace
+    full = tiny_sections(seeds=2, keep_checkpoints=1)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(train, "make_iteration", counting)
+        a = train.train(full, str(root / "a"), progress=False)
+    n_traces = len(traces)
+    train.train(tiny_sections(seeds=2, iterations=2, keep_checkpoints=1), str(root / "b"), progress=False)
+    b = train.train(full, str(root / "b"), resume=True, progress=False)
+    return root, a, b, n_traces
 
 
-def test_resume_equals_uninterrupted(tmp_path):
-    full = tiny_sections()
-    a = train.train(full, str(tmp_path / "a"), progress=False)
-    half = tiny_sections(iterations=2)
-    train.train(half, str(tmp_path / "b"), progress=False)  # "interrupted" after one segment
-    b = train.train(full, str(tmp_path / "b"), resume=True, progress=False)
-    for x, y in zip(jax.tree.leaves(a.learner), jax.tree.leaves(b.learner)):
+def test_a_run_compiles_its_training_program_once(runs):
+    _, a, _, n_traces = runs
+    np.testing.assert_array_equal(np.asarray(a.iteration), [4, 4])
+    assert n_traces == 1  # two segments, one trace
+
+
+def test_resume_equals_uninterrupted(runs):
+    root, a, b, _ = runs
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):  # the full state: learner, buffer, envs, RNG
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    rows = open(tmp_path / "b" / "metrics_seed0.csv").read().strip().splitlines()
+    rows = open(root / "b" / "metrics_seed0.csv").read().strip().splitlines()
     assert rows[0].startswith("iteration,") and len(rows) > 2
 
 
-def test_policy_load_and_goal_evaluation(tmp_path):
+def test_policy_load_and_goal_evaluation(runs):
     from jaxform import evaluate, policy
 
-    s = tiny_sections(seeds=2, iterations=2)
-    train.train(s, str(tmp_path / "r"), progress=False)
-    act = policy.load(str(tmp_path / "r"))
+    root = runs[0]
+    run = str(root / "a")
+    act = policy.load(run)
     a = act(jnp.zeros((5, 52)))  # trained with 3 robots, runs with 5
     assert a.shape == (5, 2)
-    res = evaluate.evaluate_goal(str(tmp_path / "r"), episodes=8, steps=20)
+    # One full checkpoint kept, the actors of every segment kept.
+    assert os.listdir(root / "a" / "checkpoints") == ["4"]
+    assert sorted(os.listdir(root / "a" / "policies")) == ["2", "4"]
+    latest, _ = policy.load_params(run, seed=1)
+    at4, _ = policy.load_params(run, seed=1, checkpoint=4)
+    seed0, _ = policy.load_params(run, seed=0)
+    for x, y in zip(jax.tree.leaves(latest), jax.tree.leaves(at4)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert not all(np.array_equal(np.asarray(x), np.asarray(y))
+                   for x, y in zip(jax.tree.leaves(latest), jax.tree.leaves(seed0)))  # seeds differ
+    with pytest.raises(FileNotFoundError, match="iteration 3"):
+        policy.load_params(run, checkpoint=3)
+    res = evaluate.evaluate_goal(run, episodes=8, steps=20)
     assert res["success"] + res["collision"] + res["timeout"] == pytest.approx(1.0)
-    assert os.path.exists(tmp_path / "r" / "eval_goal.json")
+    assert os.path.exists(root / "a" / "eval_goal.json")
 
 
 def test_bad_train_config_fails_before_compiling(tmp_path):
@@ -196,3 +217,4 @@ def test_maddpg_baseline_trains_and_loads(tmp_path):
     assert policy.load(str(tmp_path / "m"))(jnp.zeros((3, 52))).shape == (3, 2)
     with pytest.raises(config.ConfigError, match="agent.critic: maddpg uses the central critic"):
         config.load_dict({"agent": {"algorithm": "maddpg"}})
+
