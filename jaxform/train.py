@@ -240,24 +240,29 @@ def train(sections, run_dir: str, resume: bool = False, progress: bool = True, l
         src = latest_checkpoint(tc.init_from)
         if src is None:
             raise cfg_mod.ConfigError("train.init_from", f"no checkpoint in {tc.init_from}")
-        prev = restore(src, ts)
-        ts = ts.replace(learner=prev.learner)  # stage 2 starts from stage 1's agents (paper V)
+        # The source run's own structure (its scenario may have other obstacle slots); only its
+        # agents are taken: stage 2 starts from stage 1's agents (paper V).
+        prev = restore(src, init_seeds(load_sections(tc.init_from)))
+        ts = ts.replace(learner=prev.learner)
     if resume:
         src = latest_checkpoint(run_dir)
         if src is not None:
             ts = restore(src, ts)
     t0 = time.perf_counter()
-    last = [t0, 0]
+    last = {"t": t0, "it": int(np.asarray(ts.iteration)[0]), "episodes": 0.0, "goals": 0.0}
 
     def on_progress(it, episodes, goals):
+        # Called every iteration; goals per finished episode are summed since the last print.
         it = int(it)
+        last["episodes"] += float(np.sum(episodes))
+        last["goals"] += float(np.sum(goals))
         if progress and (it % max(tc.segment // 5, 1) == 0):
             now = time.perf_counter()
-            rate = (it - last[1]) * tc.envs * tc.seeds / max(now - last[0], 1e-9)
-            last[0], last[1] = now, it
-            g = float(np.sum(goals)) / max(float(np.sum(episodes)), 1.0)
+            rate = (it - last["it"]) * tc.envs * tc.seeds / max(now - last["t"], 1e-9)
+            g = last["goals"] / max(last["episodes"], 1.0)
+            last.update(t=now, it=it, episodes=0.0, goals=0.0)
             bar = "#" * int(30 * it / tc.iterations)
-            print(f"\r[{bar:30s}] {it}/{tc.iterations} it  {rate:,.0f} env-steps/s  goals/ep (latest) {g:.2f}",
+            print(f"\r[{bar:30s}] {it}/{tc.iterations} it  {rate:,.0f} env-steps/s  goals/episode {g:.2f}",
                   end="", flush=True)
 
     segment = make_segment(sections, on_progress)

@@ -138,6 +138,22 @@ def test_resume_equals_uninterrupted(runs):
     assert rows[0].startswith("iteration,") and len(rows) > 2
 
 
+def test_stage_two_starts_from_stage_ones_agents(runs):
+    # Another scenario (obstacle slots change the state's structure), the agents of run a; with the
+    # warm-up longer than the run no update happens, so the learner is still exactly a's.
+    root, a, _, _ = runs
+    s2 = config.load_dict({"env": {"max_steps": 30, "n_static_min": 2, "n_static_max": 2},
+                           "filter": {"iterations": 2},
+                           "agent": {"batch_size": 8, "actor_hidden": [32, 32], "critic_hidden": 16,
+                                     "critic_mlp": [32, 32]},
+                           "train": {"seeds": 2, "envs": 4, "iterations": 2, "segment": 2, "warmup": 10_000,
+                                     "buffer_size": 64, "init_from": str(root / "a")}})
+    ts = train.train(s2, str(root / "stage2"), progress=False)
+    for x, y in zip(jax.tree.leaves(a.learner), jax.tree.leaves(ts.learner)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert ts.env_state.obstacles.circle_pos.shape == (2, 4, 2, 2)  # (seeds, E, slots, xy)
+
+
 def test_policy_load_and_goal_evaluation(runs):
     from jaxform import evaluate, policy
 
