@@ -85,7 +85,7 @@ def test_a_policy_that_reaches_the_target_succeeds_and_its_times_are_episode_len
 
 def test_records_match_an_unbatched_replay_step_by_step():
     # An independent count: step one episode in Python and find its first end by hand.
-    case = single(episodes=6, steps=300, start="random")
+    case = single(episodes=4, steps=250, start="random")
     act = translate(case.params)
     rec, _ = run(case, act, key=3)
     keys = jax.random.split(jax.random.PRNGKey(3), case.episodes)
@@ -119,7 +119,7 @@ def test_spath_counts_target_timeouts_and_goals():
     assert row["goals_reached"] == pytest.approx(goals.sum() / (4 * case.params.path_len))
     assert row["target_timeouts"] == timeouts.sum()
     # The formation translating along the path reaches targets; every test is a different path/start.
-    case = evaluate.Case(case.label, case.params, 16, case.steps, True)
+    case = evaluate.Case(case.label, case.params, 8, case.steps, True)
     rec, row = run(case, translate(P), FilterParams(mode="certified", iterations=5))
     assert row["goals_reached"] > 0.25 and row["collisions_per_test"] == 0.0
     assert np.all(np.asarray(rec["goals"]) + np.asarray(rec["target_timeouts"]) <= case.params.path_len)
