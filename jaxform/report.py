@@ -175,17 +175,22 @@ def figures(root: str, fig_dir: str) -> list:
     return lines
 
 
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
+def cpu_name() -> str:
+    """The CPU's model name (from /proc/cpuinfo where there is one)."""
     try:
         with open("/proc/cpuinfo") as f:
             names = [line.split(":", 1)[1].strip() for line in f if line.startswith("model name")]
-        cpu = names[0] if names else cpu
+        if names:
+            return names[0]
     except OSError:
         pass
+    return platform.processor() or platform.machine()
+
+
+def machine() -> str:
     import jax
 
-    return f"{cpu}, {os.cpu_count()} cores, {platform.platform()}, jax {jax.__version__} ({jax.default_backend()})"
+    return f"{cpu_name()}, {os.cpu_count()} cores, {platform.platform()}, jax {jax.__version__} ({jax.default_backend()})"
 
 
 def report(root: str, out: str, notes: Optional[str] = None) -> str:
