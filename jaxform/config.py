@@ -8,6 +8,7 @@ use the same checks. Errors name the key and the reason.
 from __future__ import annotations
 
 import dataclasses
+import re
 from typing import Any, Callable, Dict, Tuple, Type
 
 import yaml
@@ -17,6 +18,23 @@ from .safety.params import FilterParams, check_filter_params
 from .train_config import AgentConfig, TrainConfig, check_agent, check_train
 
 ConfigError = ParamsError  # one error type for every bad key, in files, overrides and params
+
+
+class _Loader(yaml.SafeLoader):
+    """YAML 1.2 booleans: only true/false. PyYAML's 1.1 rules read `mode: off` as False."""
+
+
+_Loader.yaml_implicit_resolvers = {
+    k: [(tag, rx) for tag, rx in v if tag != "tag:yaml.org,2002:bool"]
+    for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
+for _first in "tTfF":
+    _Loader.yaml_implicit_resolvers.setdefault(_first, []).insert(
+        0, ("tag:yaml.org,2002:bool", re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$")))
+
+
+def yaml_load(text):
+    return yaml.load(text, Loader=_Loader)
 
 
 def _coerce(key: str, value: Any, default: Any) -> Any:
@@ -78,7 +96,7 @@ def parse_override(text: str) -> Tuple[str, str, Any]:
     path, raw = text.split("=", 1)
     section, key = path.split(".", 1)
     try:
-        value = yaml.safe_load(raw)
+        value = yaml_load(raw)
     except yaml.YAMLError as e:
         raise ConfigError(path, f"cannot parse value {raw!r}: {e}") from None
     return section, key, value
@@ -102,7 +120,7 @@ def load_dict(raw: Dict[str, Any], overrides=()) -> Dict[str, Any]:
 def load(path: str, overrides=()) -> Dict[str, Any]:
     with open(path) as f:
         try:
-            raw = yaml.safe_load(f) or {}
+            raw = yaml_load(f) or {}
         except yaml.YAMLError as e:
             raise ConfigError(path, f"not valid YAML: {e}") from None
     if not isinstance(raw, dict):

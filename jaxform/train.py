@@ -220,7 +220,7 @@ def restore(path: str, like: TrainState) -> TrainState:
 
 def load_sections(run_dir: str):
     with open(os.path.join(run_dir, "config.yaml")) as f:
-        return cfg_mod.load_dict(yaml.safe_load(f))
+        return cfg_mod.load_dict(cfg_mod.yaml_load(f))
 
 
 def init_seeds(sections) -> TrainState:

@@ -189,6 +189,18 @@ def test_bad_train_config_fails_before_compiling(tmp_path):
     assert train.main(["--config", str(tmp_path / "missing.yaml")]) == 2
 
 
+def test_yaml_words_like_off_stay_strings(tmp_path):
+    # PyYAML's YAML-1.1 rules read `off`/`on`/`yes` as booleans; `filter.mode=off` must stay a string.
+    f = tmp_path / "c.yaml"
+    f.write_text("filter:\n  mode: off\n")
+    assert config.load(str(f))["filter"].mode == "off"
+    assert config.load_dict({}, ["filter.mode=off"])["filter"].mode == "off"
+    assert config.load_dict({}, ["filter.mode=certified"])["filter"].mode == "certified"
+    assert config.yaml_load("a: [on, yes, true, False]") == {"a": ["on", "yes", True, False]}
+    with pytest.raises(config.ConfigError, match="train.keep_checkpoints: expected an integer"):
+        config.load_dict({}, ["train.keep_checkpoints=yes"])
+
+
 def test_plot_draws_mean_and_std_over_seeds(tmp_path):
     from jaxform import plot
 
