@@ -4,6 +4,7 @@
 #
 #   bash benchmarks/reproduce.sh                 # the full budget: SEEDS=3, the configs' iterations
 #   SEEDS=1 SCALE=0.25 bash benchmarks/reproduce.sh   # a quarter of the iterations, one seed
+#   JOBS=2 bash benchmarks/reproduce.sh          # two agents training at a time
 #
 # Expected run time on the 2-core CPU of docs/ (AMD EPYC, ~40 training iterations/s per seed with the
 # paper's networks, 64 environments): stage 1 = 120k iterations ~ 50 min per seed, stage 2 = 60k ~ 25 min.
@@ -27,12 +28,28 @@ train() {  # name, then --set overrides shared by both stages
     --set train.init_from="$ROOT/${name}_stage1" "$@"
 }
 
-train ours
-train ours_nofilter --set filter.mode=off
-train masac --set agent.critic=central --set filter.mode=off
-train masac_filter --set agent.critic=central
-train maddpg --set agent.algorithm=maddpg --set agent.critic=central --set filter.mode=off
-train maddpg_filter --set agent.algorithm=maddpg --set agent.critic=central
+# Each agent: name, then its --set overrides. JOBS=2 trains two agents at a time: on the 2-core CPU
+# that gave ~1.5x the throughput of one (one training program does not keep both cores busy).
+AGENTS=("ours"
+        "ours_nofilter --set filter.mode=off"
+        "masac --set agent.critic=central --set filter.mode=off"
+        "masac_filter --set agent.critic=central"
+        "maddpg --set agent.algorithm=maddpg --set agent.critic=central --set filter.mode=off"
+        "maddpg_filter --set agent.algorithm=maddpg --set agent.critic=central")
+JOBS=${JOBS:-1}
+mkdir -p "$ROOT/logs"
+running=0
+for spec in "${AGENTS[@]}"; do
+  if [ "$JOBS" -le 1 ]; then
+    train $spec
+  else
+    echo "training ${spec%% *} (log: $ROOT/logs/${spec%% *}.log)"
+    train $spec > "$ROOT/logs/${spec%% *}.log" 2>&1 &
+    running=$((running + 1))
+    if [ "$running" -ge "$JOBS" ]; then wait -n; running=$((running - 1)); fi
+  fi
+done
+wait
 
 ev() { python -m jaxform.evaluate "$@"; }
 for p in goal goal_obstacles spath; do

@@ -25,7 +25,10 @@ from typing import Optional
 # evaluated without it, as in the paper.
 SIMS_ROWS = (("Ours", "ours", "paper"), ("Ours, certified filter", "ours", "certified"), ("MASAC", "masac", "off"), ("MADDPG", "maddpg", "off"),
              ("DMPC", "dmpc", "off"), ("Ours without filter", "ours", "off"),
-             ("MASAC + filter", "masac_filter", "paper"), ("MADDPG + filter", "maddpg_filter", "paper"))
+             ("MASAC + filter", "masac_filter", "paper"), ("MADDPG + filter", "maddpg_filter", "paper"),
+             ("Ours, the baselines' budget", "ours_q", "paper"))
+# Rows shown only when their agent was trained (a run at the baselines' budget when "ours" had more).
+OPTIONAL_AGENTS = ("ours_q",)
 
 # ../shared/spec.md (paper table sims): no obstacles (success, collisions, timeout) %, with obstacles,
 # S-path (goals reached %, time s, collisions, formation error m).
@@ -102,16 +105,31 @@ def _sims_cells(res_goal, res_obst, res_path):
     return cells
 
 
+def budget(root: str, agent: str) -> str:
+    """'stage 1 + stage 2 iterations, training wall-clock' of an agent, '-' for DMPC (no training)."""
+    if agent == "dmpc":
+        return "-"
+    runs = [training_summary(os.path.join(root, f"{agent}_stage{k}")) for k in (1, 2)]
+    runs = [r for r in runs if r]
+    if not runs:
+        return NOT_RUN
+    its = " + ".join(f"{r['iteration'] / 1000:g}k" if r["iteration"] >= 1000 else str(r["iteration"]) for r in runs)
+    return f"{its} it, {sum(r['wall_s'] for r in runs) / 60:.0f} min"
+
+
 def sims_table(root: str) -> list:
     head = ["agent", "no obst: success", "colls", "timeout", "with obst: success", "colls", "timeout",
-            "S-path: goals", "time (s)", "colls / test", "form. err (m)"]
+            "S-path: goals", "time (s)", "colls / test", "form. err (m)", "training"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for label, agent, filt in SIMS_ROWS:
+        if agent in OPTIONAL_AGENTS and agent_dir(root, agent) is None:
+            continue
         ours = _sims_cells(*(load_eval(root, agent, p, filt) for p in ("goal", "goal_obstacles", "spath")))
         paper = PAPER_SIMS[label.split(",")[0]]
         ref = [f"{v}%" for v in paper[0]] + [f"{v}%" for v in paper[1]] + [f"{paper[2][0]}%", str(paper[2][1]),
                                                                           str(paper[2][2]), str(paper[2][3])]
-        lines.append("| " + " | ".join([f"**{label}**"] + [f"{o} ({r})" for o, r in zip(ours, ref)]) + " |")
+        cells = [f"**{label}**"] + [f"{o} ({r})" for o, r in zip(ours, ref)] + [budget(root, agent)]
+        lines.append("| " + " | ".join(cells) + " |")
     return lines
 
 
@@ -156,7 +174,7 @@ def figures(root: str, fig_dir: str) -> list:
     os.makedirs(fig_dir, exist_ok=True)
     lines = []
     for stage in ("stage1", "stage2"):
-        runs = [os.path.join(root, f"{a}_{stage}") for a in ("ours", "ours_nofilter")]
+        runs = [os.path.join(root, f"{a}_{stage}") for a in ("ours", "ours_q", "ours_nofilter")]
         runs = [r for r in runs if glob.glob(os.path.join(r, "metrics_seed*.csv"))]
         if not runs:
             lines.append(f"- training curves, {stage}: _{NOT_RUN}_")
