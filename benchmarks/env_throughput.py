@@ -5,7 +5,10 @@
 Each measurement scans `--steps` vmapped env steps inside one jitted call; compile time is
 reported separately. With --devices K the environment batch is sharded over K CPU devices
 (one per core): the same program, only its inputs placed differently. --compare also runs
-JaxMARL's MPE simple_spread (no lidar) in the same process, if installed, and prints the ratio.
+JaxMARL's MPE simple_spread (no lidar) in the same process, if installed, and prints the ratio;
+use it with --devices 1 so that both sides run unsharded:
+
+    python benchmarks/env_throughput.py --compare --devices 1 --batches 1024 4096 --name env_throughput_vs_mpe
 """
 
 from __future__ import annotations
@@ -104,13 +107,14 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--devices", type=int, default=os.cpu_count(), help="CPU devices to shard the batch over")
     ap.add_argument("--compare", action="store_true", help="also run JaxMARL MPE simple_spread, if installed")
+    ap.add_argument("--name", default="env_throughput", help="results file benchmarks/results/NAME.json")
     args = ap.parse_args()
     setup_host_devices(args.devices)
     import jax
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     sharding = NamedSharding(Mesh(jax.devices(), ("batch",)), PartitionSpec("batch")) if args.devices > 1 else None
-    records = []
+    records, extra = [], {}
     for name in SCENARIOS:
         for b in args.batches:
             r = bench_jaxform(name, b, args.steps, args.repeats, sharding)
@@ -124,6 +128,7 @@ def main():
         except ImportError:
             print("--compare: jaxmarl is not installed; skipping the MPE peer")
         else:
+            extra["jaxmarl"] = getattr(jaxmarl, "__version__", "unknown")
             for b in args.batches:
                 r = bench_mpe(b, args.steps, args.repeats)
                 records.append(r)
@@ -131,7 +136,7 @@ def main():
                 r["ratio_stage2_over_mpe"] = ours["robot_steps_per_s"] / r["robot_steps_per_s"]
                 print(f"MPE simple_spread batch {b:5d}: {r['robot_steps_per_s']:12,.0f} robot-steps/s; "
                       f"jaxform stage 2 / MPE = {r['ratio_stage2_over_mpe']:.2f}")
-    write_results("env_throughput", records)
+    write_results(args.name, records, extra)
 
 
 if __name__ == "__main__":

@@ -30,6 +30,8 @@ def main(argv=None) -> int:
     ap.add_argument("--target", type=float, default=0.95)
     ap.add_argument("--filter", choices=["paper", "certified", "off"], default=None, help="default: the run's")
     ap.add_argument("--iterations", type=int, nargs="*", default=None, help="only these saved policies")
+    ap.add_argument("--name", default=None, help="results file benchmarks/results/NAME.json "
+                    "(default time_to_result[_FILTER]); a different run under the same name replaces it")
     args = ap.parse_args(argv)
 
     from jaxform import train
@@ -43,7 +45,7 @@ def main(argv=None) -> int:
     if args.iterations:
         its = [i for i in its if i in set(args.iterations)]
     # Merge with an earlier call on the same run and filter (evaluate more policies later).
-    name = "time_to_result" + ("" if args.filter is None else f"_{args.filter}")
+    name = args.name or "time_to_result" + ("" if args.filter is None else f"_{args.filter}")
     old_path = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", f"{name}.json")
     records, reached = [], None
     if os.path.exists(old_path):
