@@ -146,6 +146,16 @@ COLUMNS = ("iteration", "env_steps", "episodes", "return", "goals_per_episode", 
            "interventions", "deviation_penalty", "critic_loss", "actor_loss", "alpha", "wall_s")
 
 
+def _wall_so_far(run_dir: str, iteration: int) -> float:
+    """Training wall-clock logged up to `iteration` (0 without metrics)."""
+    path = os.path.join(run_dir, "metrics_seed0.csv")
+    if not os.path.exists(path):
+        return 0.0
+    with open(path) as f:
+        walls = [float(r["wall_s"]) for r in csv.DictReader(f) if float(r["iteration"]) <= iteration]
+    return walls[-1] if walls else 0.0
+
+
 def write_metrics(run_dir, metrics, tc: TrainConfig, start_iter: int, wall: float, log_every: int):
     """Append per-seed rows to metrics_seed{s}.csv, one row per log_every iterations."""
     m = jax.tree.map(np.asarray, metrics)  # (segment, seeds)
@@ -244,11 +254,14 @@ def train(sections, run_dir: str, resume: bool = False, progress: bool = True, l
         # agents are taken: stage 2 starts from stage 1's agents (paper V).
         prev = restore(src, init_seeds(load_sections(tc.init_from)))
         ts = ts.replace(learner=prev.learner)
+    prior_wall = 0.0
     if resume:
         src = latest_checkpoint(run_dir)
         if src is not None:
             ts = restore(src, ts)
-    t0 = time.perf_counter()
+            prior_wall = _wall_so_far(run_dir, int(np.asarray(ts.iteration)[0]))
+    # wall_s in metrics counts training time across resumes (the time-to-result figures read it).
+    t0 = time.perf_counter() - prior_wall
     last = {"t": t0, "it": int(np.asarray(ts.iteration)[0]), "episodes": 0.0, "goals": 0.0}
 
     def on_progress(it, episodes, goals):

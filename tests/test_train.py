@@ -1,10 +1,12 @@
 """The learner and the fused training program."""
 
 import os
+import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
 import pytest
 
 from jaxform import buffer as rb
@@ -120,22 +122,31 @@ def runs(tmp_path_factory):
         a = train.train(full, str(root / "a"), progress=False)
     n_traces = len(traces)
     train.train(tiny_sections(seeds=2, iterations=2, keep_checkpoints=1), str(root / "b"), progress=False)
+    t = time.perf_counter()
     b = train.train(full, str(root / "b"), resume=True, progress=False)
-    return root, a, b, n_traces
+    return root, a, b, (n_traces, time.perf_counter() - t)
 
 
 def test_a_run_compiles_its_training_program_once(runs):
-    _, a, _, n_traces = runs
+    _, a, _, (n_traces, _) = runs
     np.testing.assert_array_equal(np.asarray(a.iteration), [4, 4])
     assert n_traces == 1  # two segments, one trace
 
 
 def test_resume_equals_uninterrupted(runs):
-    root, a, b, _ = runs
+    root, a, b, (_, resume_s) = runs
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):  # the full state: learner, buffer, envs, RNG
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     rows = open(root / "b" / "metrics_seed0.csv").read().strip().splitlines()
     assert rows[0].startswith("iteration,") and len(rows) > 2
+    # Training wall-clock carries over the resume (it used to restart from 0): the last row is the
+    # first part's time plus (most of) the resumed call's.
+    col = rows[0].split(",").index("wall_s")
+    its = [float(r.split(",")[0]) for r in rows[1:]]
+    walls = [float(r.split(",")[col]) for r in rows[1:]]
+    first = walls[its.index(2.0)]
+    assert its == sorted(its) and walls == sorted(walls)
+    assert walls[-1] >= first + 0.5 * resume_s
 
 
 def test_stage_two_starts_from_stage_ones_agents(runs):
