@@ -15,6 +15,7 @@ import argparse
 import csv
 import glob
 import json
+import math
 import os
 import platform
 import shutil
@@ -100,7 +101,8 @@ def _sims_cells(res_goal, res_obst, res_path):
         cells += [NOT_RUN] * 4
     else:
         row = res_path["rows"][0]
-        cells += [pct(row["goals_reached"]), f"{row['time_s']:.1f} ± {row['time_std_s']:.1f}",
+        time_s = "-" if math.isnan(row["time_s"]) else f"{row['time_s']:.1f} ± {row['time_std_s']:.1f}"  # no goal
+        cells += [pct(row["goals_reached"]), time_s,
                   f"{row['collisions_per_test']:.2f}", f"{row['formation_error_m']:.2f} ± {row['formation_error_std_m']:.2f}"]
     return cells
 
