@@ -9,7 +9,9 @@
 # Expected run time on the 2-core CPU of docs/ (AMD EPYC, ~40 training iterations/s per seed with the
 # paper's networks, 64 environments): stage 1 = 120k iterations ~ 50 min per seed, stage 2 = 60k ~ 25 min.
 # Six trained agents x 2 stages x 3 seeds ~ 6 x 75 min x 3 ~ 23 h, plus evaluation (~1 h). With
-# SEEDS=1 SCALE=0.25 about 2 h. On a GPU the seeds vmap at little extra cost.
+# SEEDS=1 SCALE=0.25 JOBS=2 about 2 h: measured for docs/reproduction.md, the quarter-budget agents took
+# 18 (MADDPG) to 51 (ours) min each with 2-3 trainings sharing the cores, ~1 h 50 min in all.
+# On a GPU the seeds vmap at little extra cost.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=${ROOT:-runs/repro}
@@ -54,6 +56,7 @@ wait
 ev() { python -m jaxform.evaluate "$@"; }
 for p in goal goal_obstacles spath; do
   ev "$ROOT/ours_stage2" --protocol $p --filter paper
+  ev "$ROOT/ours_stage2" --protocol $p --filter certified
   ev "$ROOT/ours_stage2" --protocol $p --filter off
   ev "$ROOT/masac_stage2" --protocol $p --filter off
   ev "$ROOT/maddpg_stage2" --protocol $p --filter off
