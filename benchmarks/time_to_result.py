@@ -47,7 +47,7 @@ def main(argv=None) -> int:
     # Merge with an earlier call on the same run and filter (evaluate more policies later).
     name = args.name or "time_to_result" + ("" if args.filter is None else f"_{args.filter}")
     old_path = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", f"{name}.json")
-    records, reached = [], None
+    records = []
     if os.path.exists(old_path):
         with open(old_path) as f:
             old = json.load(f)

@@ -24,7 +24,8 @@ from typing import Optional
 
 # Table sims rows: (label, agent, filter at evaluation). Agents trained without the filter are
 # evaluated without it, as in the paper.
-SIMS_ROWS = (("Ours", "ours", "paper"), ("Ours, certified filter", "ours", "certified"), ("MASAC", "masac", "off"), ("MADDPG", "maddpg", "off"),
+SIMS_ROWS = (("Ours", "ours", "paper"), ("Ours, certified filter", "ours", "certified"),
+             ("MASAC", "masac", "off"), ("MADDPG", "maddpg", "off"),
              ("DMPC", "dmpc", "off"), ("Ours without filter", "ours", "off"),
              ("MASAC + filter", "masac_filter", "paper"), ("MADDPG + filter", "maddpg_filter", "paper"),
              ("Ours, the baselines' budget", "ours_q", "paper"))

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import csv
 import os
+import shutil
 import sys
 import time
 from typing import Any
@@ -191,8 +192,6 @@ def save(run_dir: str, ts: TrainState, keep: int = 0):
     """An orbax checkpoint of the full training state, named by its iteration, and a small one of the
     actors alone (`policies/<iteration>`, kept for every segment, for evaluating the learning curve).
     With keep > 0 only the latest `keep` full checkpoints stay (each holds the replay buffer)."""
-    import shutil
-
     import orbax.checkpoint as ocp
 
     it = str(int(np.asarray(ts.iteration)[0]))

@@ -6,7 +6,6 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-
 import pytest
 
 from jaxform import buffer as rb
@@ -256,4 +255,3 @@ def test_maddpg_baseline_trains_and_loads(tmp_path):
     assert policy.load(str(tmp_path / "m"))(jnp.zeros((3, 52))).shape == (3, 2)
     with pytest.raises(config.ConfigError, match="agent.critic: maddpg uses the central critic"):
         config.load_dict({"agent": {"algorithm": "maddpg"}})
-
