@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 import time
 from dataclasses import dataclass
@@ -233,6 +234,13 @@ def policy_and_sections(run: str, config: Optional[str] = None, overrides=(), ch
     from .policy import actor_fn, load_params
 
     params, sections = load_params(run, checkpoint=checkpoint)
+    if overrides:
+        # The actor's shape comes from the run: only the env, filter and train sections may change.
+        for text in overrides:
+            section, key, _ = cfg_mod.parse_override(text)
+            if section == "agent":
+                raise cfg_mod.ConfigError(f"{section}.{key}", "the agent section is fixed by the trained run")
+        sections = cfg_mod.load_dict(cfg_mod.to_dict(sections), overrides)
     return actor_fn(params, sections), sections, run
 
 
@@ -249,10 +257,14 @@ def evaluate_run(run: str, protocol: str = "goal", episodes: Optional[int] = Non
     res["wall_s"] = round(time.perf_counter() - t0, 2)
     res["agent"] = run
     res["checkpoint"] = checkpoint
+    res["overrides"] = list(overrides)
+    # A run's results with overrides must not replace its plain ones; a controller's --set is its config.
+    tagged = () if run in CONTROLLERS else overrides
     if write:
         d = os.path.join(out, "eval")
         os.makedirs(d, exist_ok=True)
-        stem = os.path.join(d, f"{protocol}_{fp.mode}" + ("" if checkpoint is None else f"_it{checkpoint}"))
+        stem = os.path.join(d, f"{protocol}_{fp.mode}" + ("" if checkpoint is None else f"_it{checkpoint}")
+                            + "".join("_" + re.sub(r"[^A-Za-z0-9._=-]", "-", o) for o in tagged))
         with open(stem + ".json", "w") as f:
             json.dump({k: v for k, v in res.items() if k != "records"}, f, indent=2)
         with open(stem + ".md", "w") as f:
@@ -283,7 +295,9 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=None, help="step limit of single-goal episodes")
     ap.add_argument("--filter", choices=["paper", "certified", "off"], default=None)
     ap.add_argument("--config", default=None, help="for dmpc/heuristic: the env and filter sections")
-    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="the config of dmpc/heuristic; for a run, an override of its env, filter or train "
+                         "section, appended to the output file names")
     ap.add_argument("--render", type=int, default=0, metavar="K", help="GIFs of the first K episodes of each case")
     ap.add_argument("--checkpoint", type=int, default=None, metavar="ITER", help="a run's checkpoint (default: latest)")
     args = ap.parse_args(argv)

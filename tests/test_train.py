@@ -187,6 +187,13 @@ def test_policy_load_and_goal_evaluation(runs):
     res = evaluate.evaluate_goal(run, episodes=8, steps=20)
     assert res["success"] + res["collision"] + res["timeout"] == pytest.approx(1.0)
     assert os.path.exists(root / "a" / "eval_goal.json")
+    # --set applies on top of the run's config (it used to be ignored for run directories), and names its file.
+    _, sections, _ = evaluate.policy_and_sections(run, overrides=["filter.iterations=3", "env.n_robots=5"])
+    assert sections["filter"].iterations == 3 and sections["env"].n_robots == 5
+    out = evaluate.evaluate_run(run, "goal", 4, steps=5, overrides=["env.n_robots=4"])
+    assert out["rows"][0]["n_robots"] == 4 and out["paths"][0].endswith("goal_paper_env.n_robots=4.json")
+    with pytest.raises(config.ConfigError, match="agent.lr"):
+        evaluate.policy_and_sections(run, overrides=["agent.lr=0.1"])
 
 
 def test_bad_train_config_fails_before_compiling(tmp_path):
