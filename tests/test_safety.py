@@ -45,9 +45,14 @@ def test_bound_is_below_the_exact_clearance():
 
 
 def test_fallbacks_never_move_the_centre():
-    ranges = jnp.full((40,), 0.2).at[7].set(3.5)  # boxed in, longest ray to the left
-    a, k = certify(jnp.array([0.75, 0.0]), ranges, FP)
-    assert int(k) == 2 and float(a[0]) == 0.0 and float(a[1]) > 0
+    ranges = jnp.full((40,), 0.2).at[7].set(3.5)  # boxed in: no forward motion is certified
+    a, k = certify(jnp.array([0.75, -0.4]), ranges, FP)
+    assert int(k) == 2 and float(a[0]) == 0.0 and float(a[1]) == pytest.approx(-0.4)  # the policy's turn
+    ranges = jnp.full((40,), 0.43)  # half speed keeps the bound, full speed does not
+    full, half = (float(clearance_bound(ranges, v, FP)) for v in (0.75, 0.375))
+    assert full < FP.collision_dist <= half
+    a, k = certify(jnp.array([0.75, 0.2]), ranges, FP)
+    assert int(k) == 1 and np.allclose(np.asarray(a), [0.375, 0.2])
     free = jnp.full((40,), 3.5)
     a, k = certify(jnp.array([0.75, 0.3]), free, FP)
     assert int(k) == 0 and np.allclose(np.asarray(a), [0.75, 0.3])

@@ -1,6 +1,6 @@
 """The certified check after the NMPC (beyond the paper): a filtered action is sent only if a
 lidar-only lower bound on the next clearance keeps the collision distance; otherwise the first
-certified of a few fallbacks (half speed, then stop or rotate in place, which never move the centre).
+certified of a few fallbacks (half speed, then the policy's turn in place, which never moves the centre).
 
 The bound, for one robot (proof and assumptions in docs/safety.md):
 - every body is a union of discs of radius rho = body_radius (boxes and walls up to their
@@ -39,14 +39,14 @@ def clearance_bound(ranges: jax.Array, v: jax.Array, p: FilterParams) -> jax.Arr
 def certify(a: jax.Array, ranges: jax.Array, p: FilterParams):
     """The action to send for one robot: `a` (2,) if certified, else the first certified fallback.
 
-    Fallbacks in order: half speed with the same turn, then rotate in place toward the longest
-    ray, or stop if the heading already is the longest ray. Rotating and stopping keep the centre
-    where it is, so they are always admissible. Returns (action (2,), fallback index: 0 = `a`).
+    Fallbacks in order: half speed with the same turn, then the same turn in place (speed 0), which
+    keeps the centre where it is and so is always admissible. Turning as the policy asks, rather than
+    toward the longest ray, lets the policy steer out: a robot facing the longest ray would otherwise
+    stop for good (with that rule 7.4% of 1,000 trials ended stuck, with this one 2.5%;
+    docs/safety.md).
+    Returns (action (2,), fallback index: 0 = `a`).
     """
-    n_rays = ranges.shape[0]
-    rel = wrap_angle(jnp.arange(n_rays) * (2.0 * jnp.pi / n_rays))
-    turn = jnp.sign(rel[jnp.argmax(ranges)]) * p.w_max
-    candidates = jnp.stack([a, a * jnp.array([0.5, 1.0]), jnp.stack([0.0, turn])])  # (3, 2)
+    candidates = jnp.stack([a, a * jnp.array([0.5, 1.0]), a * jnp.array([0.0, 1.0])])  # (3, 2)
     ok = jax.vmap(lambda c: clearance_bound(ranges, c[0], p) >= p.collision_dist)(candidates)
     ok = ok.at[2].set(True)
     k = jnp.argmax(ok)
