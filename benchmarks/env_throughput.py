@@ -1,9 +1,13 @@
 """Environment steps/s and robot-steps/s with random actions (no safety filter).
 
     python benchmarks/env_throughput.py [--steps 100] [--batches 1 64 1024 4096] [--devices 2] [--compare]
+                                        [--reset-ratio 16]
 
 Each measurement scans `--steps` vmapped env steps inside one jitted call; compile time is
-reported separately. With --devices K the environment batch is sharded over K CPU devices
+reported separately. Each scenario runs twice: with `env.step`'s per-environment auto-reset
+(`reset: "per-env"`: every environment computes a reset at every step, a select under vmap) and
+with `jaxform.env.vec.optimistic_step` (`reset: "optimistic 1/R"`: B/R resets per step, shared by
+the environments that ended). With --devices K the environment batch is sharded over K CPU devices
 (one per core): the same program, only its inputs placed differently. --compare also runs
 JaxMARL's MPE simple_spread (no lidar) in the same process, if installed, and prints the ratio;
 use it with --devices 1 so that both sides run unsharded:
@@ -50,10 +54,11 @@ def measure(step_batch, init, batch, steps, repeats):
     return compile_s, batch * steps / best
 
 
-def bench_jaxform(name, batch, steps, repeats, sharding):
+def bench_jaxform(name, batch, steps, repeats, sharding, reset_ratio=None):
     import jax
     import jax.numpy as jnp
     from jaxform import env
+    from jaxform.env.vec import optimistic_step
 
     p = env.check_env_params(env.EnvParams(**SCENARIOS[name]))
     n = p.n_robots
@@ -67,13 +72,17 @@ def bench_jaxform(name, batch, steps, repeats, sharding):
         obs, state = carry
         k_a, k_s = jax.random.split(key)
         action = jax.random.uniform(k_a, (batch, n, 2), minval=lo, maxval=hi)
-        obs, state, reward, term, trunc, info = jax.vmap(env.step, (0, 0, 0, None))(
-            jax.random.split(k_s, batch), state, action, p)
+        if reset_ratio is None:
+            obs, state, reward, term, trunc, info = jax.vmap(env.step, (0, 0, 0, None))(
+                jax.random.split(k_s, batch), state, action, p)
+        else:
+            obs, state, reward, term, trunc, info = optimistic_step(k_s, state, action, p, reset_ratio)
         # Consume obs and reward so nothing is dead code.
         return (obs, state), jnp.sum(reward) + jnp.sum(obs[..., 0])
 
     compile_s, eps = measure(step_batch, (obs, state), batch, steps, repeats)
     return {"scenario": name, "batch": batch, "robots": n, "env_steps_per_s": eps, "robot_steps_per_s": eps * n,
+            "reset": "per-env" if reset_ratio is None else f"optimistic 1/{reset_ratio}",
             "compile_s": compile_s, "steps": steps, "devices": len(jax.devices()) if sharding else 1}
 
 
@@ -107,6 +116,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--devices", type=int, default=os.cpu_count(), help="CPU devices to shard the batch over")
     ap.add_argument("--compare", action="store_true", help="also run JaxMARL MPE simple_spread, if installed")
+    ap.add_argument("--reset-ratio", type=int, default=16, help="environments per shared reset (optimistic rows)")
     ap.add_argument("--name", default="env_throughput", help="results file benchmarks/results/NAME.json")
     args = ap.parse_args()
     setup_host_devices(args.devices)
@@ -116,12 +126,15 @@ def main():
     sharding = NamedSharding(Mesh(jax.devices(), ("batch",)), PartitionSpec("batch")) if args.devices > 1 else None
     records, extra = [], {}
     for name in SCENARIOS:
-        for b in args.batches:
-            r = bench_jaxform(name, b, args.steps, args.repeats, sharding)
-            records.append(r)
-            print(f"{name:8s} batch {b:5d}: {r['env_steps_per_s']:12,.0f} env-steps/s "
-                  f"{r['robot_steps_per_s']:12,.0f} robot-steps/s  (compile {r['compile_s']:.1f} s, "
-                  f"{r['devices']} device(s))")
+        for ratio in (None, args.reset_ratio):
+            for b in args.batches:
+                if ratio is not None and b % (ratio * (args.devices if sharding else 1)):
+                    continue  # the shared resets need B/R whole (per device)
+                r = bench_jaxform(name, b, args.steps, args.repeats, sharding, ratio)
+                records.append(r)
+                print(f"{name:8s} batch {b:5d} {r['reset']:>15s}: {r['env_steps_per_s']:12,.0f} env-steps/s "
+                      f"{r['robot_steps_per_s']:12,.0f} robot-steps/s  (compile {r['compile_s']:.1f} s, "
+                      f"{r['devices']} device(s))")
     if args.compare:
         try:
             import jaxmarl  # noqa: F401
@@ -132,10 +145,16 @@ def main():
             for b in args.batches:
                 r = bench_mpe(b, args.steps, args.repeats)
                 records.append(r)
-                ours = next(x for x in records if x["scenario"] == "stage2" and x["batch"] == b)
-                r["ratio_stage2_over_mpe"] = ours["robot_steps_per_s"] / r["robot_steps_per_s"]
+                # MPE auto-resets every environment at every step too, so the like-for-like ratio is
+                # against the per-env rows; the optimistic one is given beside it.
+                for reset, field in (("per-env", "ratio_stage2_over_mpe"), (f"optimistic 1/{args.reset_ratio}",
+                                                                            "ratio_stage2_optimistic_over_mpe")):
+                    ours = [x for x in records if x["scenario"] == "stage2" and x["batch"] == b and x["reset"] == reset]
+                    if ours:
+                        r[field] = ours[0]["robot_steps_per_s"] / r["robot_steps_per_s"]
                 print(f"MPE simple_spread batch {b:5d}: {r['robot_steps_per_s']:12,.0f} robot-steps/s; "
-                      f"jaxform stage 2 / MPE = {r['ratio_stage2_over_mpe']:.2f}")
+                      f"jaxform stage 2 / MPE = {r.get('ratio_stage2_over_mpe', float('nan')):.2f} (per-env reset), "
+                      f"{r.get('ratio_stage2_optimistic_over_mpe', float('nan')):.2f} (optimistic)")
     write_results(args.name, records, extra)
 
 

@@ -5,6 +5,7 @@
 
 Robots sit on the leading axis: obs (N, obs_dim), action (N, 2) = (v, w) in m/s and rad/s,
 reward (N,). `step` auto-resets; the observation before the reset is `info["final_obs"]`.
+`step_env` is the same transition without the reset.
 """
 
 from __future__ import annotations
@@ -100,19 +101,37 @@ def _reset_from(u: Draws, params: EnvParams) -> EnvState:
 
 def step(key: chex.PRNGKey, state: EnvState, action: jax.Array, params: EnvParams,
          action_rl: jax.Array | None = None):
-    """Apply `action` (N, 2), the one sent to the motors (after any safety filter).
+    """Apply `action` (N, 2), the one sent to the motors (after any safety filter), and auto-reset.
 
     `action_rl` is the policy's proposal before the filter; the reward penalises the gap
     (paper III-C). Without it the gap is zero.
     """
     p = params
-    n = p.n_robots
-    chex.assert_shape(action, (n, 2))
-    chex.assert_type(action, float)
     # One draw serves the respawned target (2 uniforms) and the auto-reset: each jax.random call
     # costs about 150 ns per environment on CPU.
     u = Draws(key, 2 + scenarios.reset_draws(p))
+    obs, s, reward, terminated, truncated, info = _transition(u, state, action, p, action_rl)
+    done = terminated | truncated
+    if p.mode != "train":
+        u.uniform((2,))  # keep the reset's draws the same in every mode
+    s = jax.tree.map(lambda a, b: jnp.where(done, a, b), _reset_from(u, p), s)
+    obs = jnp.where(done, observe(s, p, scan(s, p))[0], obs)
+    return obs, s, reward, terminated, truncated, info
 
+
+def step_env(key: chex.PRNGKey, state: EnvState, action: jax.Array, params: EnvParams,
+             action_rl: jax.Array | None = None):
+    """`step` without the auto-reset: an ended episode's state and observation are returned as they
+    are. For batch-level resets (`jaxform.env.vec.optimistic_step`), which share a few resets among
+    the environments that ended instead of computing one per environment."""
+    return _transition(Draws(key, 2), state, action, params, action_rl)
+
+
+def _transition(u: Draws, state: EnvState, action: jax.Array, params: EnvParams, action_rl):
+    p = params
+    n = p.n_robots
+    chex.assert_shape(action, (n, 2))
+    chex.assert_type(action, float)
     applied = clip_action(action, p)
     proposed = applied if action_rl is None else clip_action(action_rl, p)
     pose = unicycle(state.pose, applied, p.dt)
@@ -181,11 +200,4 @@ def step(key: chex.PRNGKey, state: EnvState, action: jax.Array, params: EnvParam
         "timeout": truncated | target_timeout, "goals": s.goals, "path_timeouts": s.timeouts,
         "clipped": applied != action, "d_centroid_target": d_ct, "final_obs": obs,
     })
-
-    # --- auto-reset ---
-    done = terminated | truncated
-    if p.mode != "train":
-        u.uniform((2,))  # keep the reset's draws the same in every mode
-    s = jax.tree.map(lambda a, b: jnp.where(done, a, b), _reset_from(u, p), s)
-    obs = jnp.where(done, observe(s, p, scan(s, p))[0], obs)
     return obs, s, reward, terminated, truncated, info
