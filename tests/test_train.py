@@ -262,3 +262,44 @@ def test_maddpg_baseline_trains_and_loads(tmp_path):
     assert policy.load(str(tmp_path / "m"))(jnp.zeros((3, 52))).shape == (3, 2)
     with pytest.raises(config.ConfigError, match="agent.critic: maddpg uses the central critic"):
         config.load_dict({"agent": {"algorithm": "maddpg"}})
+
+
+def test_training_learns_to_move_the_centroid_to_the_target(tmp_path):
+    """The learning test that can fail: 2,000 iterations (~40 s) of a small config, then the centroid's
+    progress toward the target in 60 steps, against uniform random actions from the same starts.
+    Standing still scores 0 and random actions about -0.2 m (a random walk drifts away); the trained
+    policy reached 1.7-1.9 m over three seeds. A milder collision penalty (-500, not -7000) keeps the
+    small, short run from settling on standing still."""
+    from jaxform import env
+    from jaxform.policy import actor_fn
+
+    sections = config.load_dict({
+        "env": {"max_steps": 100, "w_progress": 1000.0, "reward_scale": 0.05, "r_collision": -500.0},
+        "filter": {"mode": "off"},
+        "agent": {"batch_size": 64, "actor_hidden": [64, 64], "critic_hidden": 32, "critic_mlp": [64, 64], "lr": 1e-3},
+        "train": {"envs": 32, "iterations": 2000, "segment": 2000, "warmup": 500, "buffer_size": 50_000,
+                  "eval_episodes": 4, "eval_steps": 10}})
+    ts = train.train(sections, str(tmp_path / "learn"), progress=False)
+    act = actor_fn(jax.tree.map(lambda x: x[0], ts.learner.actor), sections)
+    p = sections["env"]
+    lo, hi = env.action_bounds(p)
+
+    def progress(policy, steps=60, episodes=256):
+        def one(k):
+            k0, k1 = jax.random.split(k)
+            obs, s = env.reset(k0, p)
+            d0 = jnp.linalg.norm(jnp.mean(s.pose[:, :2], 0) - s.target)
+
+            def body(c, kk):
+                obs, s, alive, d = c
+                obs, s, _, term, trunc, info = env.step(kk, s, policy(obs, kk), p)
+                return (obs, s, alive & ~(term | trunc), jnp.where(alive, info["d_centroid_target"], d)), None
+
+            (_, _, _, d), _ = jax.lax.scan(body, (obs, s, True, d0), jax.random.split(k1, steps))
+            return d0 - d  # the distance gained until the episode's first end
+
+        return float(jnp.mean(jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(7), episodes))))
+
+    learned = progress(lambda o, k: act(o))
+    random = progress(lambda o, k: jax.random.uniform(k, (p.n_robots, 2), minval=lo, maxval=hi))
+    assert learned > 1.0 and learned > random + 1.0, (learned, random)
