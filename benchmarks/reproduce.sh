@@ -64,9 +64,10 @@ for p in goal goal_obstacles spath; do
   ev "$ROOT/maddpg_filter_stage2" --protocol $p --filter paper
   ev dmpc --config configs/paper_stage1.yaml --set train.out="$ROOT" --protocol $p --filter off
 done
-ev "$ROOT/ours_stage2" --protocol spath --filter paper --episodes 120 --render 1
+ev "$ROOT/ours_stage2" --protocol spath --filter certified --episodes 120 --render 1
+# Our other tables with the certified check (the report prefers it where it exists).
 for p in configs configs_obstacles more_obstacles generalisation; do
-  ev "$ROOT/ours_stage2" --protocol $p --filter paper
+  ev "$ROOT/ours_stage2" --protocol $p --filter certified
 done
-ev "$ROOT/ours_stage2" --protocol configs --filter paper --render 1
+ev "$ROOT/ours_stage2" --protocol configs --filter certified --render 1
 python -m jaxform.report --root "$ROOT" --out docs/reproduction.md --notes docs/reproduction_notes.md
