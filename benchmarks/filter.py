@@ -1,6 +1,7 @@
 """Safety-filter speed and quality, IPOPT in the same run, and env + filter throughput.
 
     python benchmarks/filter.py [--batches 1 64 1024 4096] [--iterations 10 20 50] [--quality 100]
+    python benchmarks/filter.py --env-filter-only --name filter_env   # only the last figure
 
 - us per robot-solve at each batch and K (T = 20), cold (zero start) and warm (shifted previous
   solution); the batch is sharded over the CPU cores.
@@ -8,7 +9,9 @@
   (against the better of a cold IPOPT start and one from the JAX solution) and the fraction of
   first actions within 2% of the control range; IPOPT's own time per solve.
 - interventions of the paper's filter when every clearance exceeds 0.5 m.
-- env + filter robot-steps/s at batch 4096 in stage 2 (random actions, all through the filter).
+- env + filter robot-steps/s at batch 4096 in stage 2 (random actions, all through the filter), for
+  K = 10 (the paper configs) and K = 20 (the default), with per-environment auto-reset and with
+  `env.vec.optimistic_step`'s shared resets (1 per 16 environments, docs/env.md).
 """
 
 from __future__ import annotations
@@ -40,6 +43,8 @@ def main():
     ap.add_argument("--iterations", type=int, nargs="+", default=[10, 20, 50])
     ap.add_argument("--quality", type=int, default=100, help="instances compared with IPOPT per K")
     ap.add_argument("--devices", type=int, default=os.cpu_count())
+    ap.add_argument("--env-filter-only", action="store_true", help="skip the solver and IPOPT figures")
+    ap.add_argument("--name", default="filter", help="results file benchmarks/results/NAME.json")
     args = ap.parse_args()
     setup_host_devices(args.devices)
     import jax
@@ -50,11 +55,12 @@ def main():
     from jaxform import env
     from jaxform.safety import FilterParams, shift, solve
     from jaxform.safety.reference import IpoptFilter
+    from jaxform.env.vec import optimistic_step
     from jaxform.safety.shield import filter_actions
 
     shard = NamedSharding(Mesh(jax.devices(), ("b",)), PartitionSpec("b"))
     records = []
-    for k in args.iterations:
+    for k in ([] if args.env_filter_only else args.iterations):
         fp = FilterParams(iterations=k)
         f = jax.jit(jax.vmap(lambda x, a, q, w: solve(x, a, q, w, fp)))
         # Quality, warm-started: solve cold, apply a_0, shift, solve at the next state.
@@ -99,42 +105,58 @@ def main():
                 print(f"  batch {b:5d} {'warm' if warm else 'cold'}: {us:8.2f} us per robot-solve")
 
     # Interventions far from everything: all three points beyond 0.5 m.
-    fp = FilterParams()
-    x0, pts, a_rl = instances(4096, seed=5, min_dist=0.5)
-    f = jax.jit(jax.vmap(lambda x, a, q, w: solve(x, a, q, w, fp)))
-    a, _, _ = f(x0, a_rl, pts, jnp.zeros((4096, fp.horizon, 2)))
-    delta = np.abs(np.asarray(a[:, 0]) - a_rl).max(1)
-    far = {"clearance_m": 0.5, "intervention_rate": float(np.mean(delta > fp.changed_tol)),
-           "mean_abs_change": float(delta.mean()), "max_abs_change": float(delta.max())}
-    print(f"clearances > 0.5 m: the filter changes {far['intervention_rate']:.1%} of actions, "
-          f"by {far['mean_abs_change']:.2e} on average, at most {far['max_abs_change']:.2e}")
+    far = None
+    if not args.env_filter_only:
+        fp = FilterParams()
+        x0, pts, a_rl = instances(4096, seed=5, min_dist=0.5)
+        f = jax.jit(jax.vmap(lambda x, a, q, w: solve(x, a, q, w, fp)))
+        a, _, _ = f(x0, a_rl, pts, jnp.zeros((4096, fp.horizon, 2)))
+        delta = np.abs(np.asarray(a[:, 0]) - a_rl).max(1)
+        far = {"clearance_m": 0.5, "intervention_rate": float(np.mean(delta > fp.changed_tol)),
+               "mean_abs_change": float(delta.mean()), "max_abs_change": float(delta.max())}
+        print(f"clearances > 0.5 m: the filter changes {far['intervention_rate']:.1%} of actions, "
+              f"by {far['mean_abs_change']:.2e} on average, at most {far['max_abs_change']:.2e}")
 
     # Env + filter, stage 2, batch 4096.
     p = env.check_env_params(env.EnvParams(n_robots=3, n_static_min=3, n_static_max=3))
-    b, steps = 4096, 50
+    b, steps, ratio = 4096, 50, 16
     obs, state = jax.jit(jax.vmap(env.reset, (0, None)), static_argnums=1)(jax.random.split(jax.random.PRNGKey(0), b), p)
-    warm = jnp.zeros((b, 3, fp.horizon, 2))
-    carry = jax.device_put((obs, state, warm), shard)
     lo, hi = jnp.array([0.0, -0.75]), jnp.array([0.75, 0.75])
 
-    def body(c, key):
-        obs, state, warm = c
-        k_a, k_s = jax.random.split(key)
-        a_rl = jax.random.uniform(k_a, (b, 3, 2), minval=lo, maxval=hi)
-        a_safe, warm, _ = jax.vmap(lambda s, o, a, w: filter_actions(fp, p, s.pose, o, a, w))(state, obs, a_rl, warm)
-        obs, state, r, term, trunc, _ = jax.vmap(env.step, (0, 0, 0, None, 0))(jax.random.split(k_s, b), state, a_safe, p, a_rl)
-        done = term | trunc
-        warm = jnp.where(done[:, None, None, None], 0.0, warm)
-        return (obs, state, warm), jnp.sum(r)
+    def env_filter(fp, optimistic):
+        def body(c, key):
+            obs, state, warm = c
+            k_a, k_s = jax.random.split(key)
+            a_rl = jax.random.uniform(k_a, (b, 3, 2), minval=lo, maxval=hi)
+            a_safe, warm, _ = jax.vmap(lambda s, o, a, w: filter_actions(fp, p, s.pose, o, a, w))(state, obs, a_rl, warm)
+            if optimistic:
+                obs, state, r, term, trunc, _ = optimistic_step(k_s, state, a_safe, p, ratio, a_rl)
+            else:
+                obs, state, r, term, trunc, _ = jax.vmap(env.step, (0, 0, 0, None, 0))(
+                    jax.random.split(k_s, b), state, a_safe, p, a_rl)
+            done = term | trunc
+            warm = jnp.where(done[:, None, None, None], 0.0, warm)
+            return (obs, state, warm), jnp.sum(r)
 
-    run = jax.jit(lambda c, key: jax.lax.scan(body, c, jax.random.split(key, steps)))
-    jax.block_until_ready(run(carry, jax.random.PRNGKey(1)))
-    t0 = time.perf_counter()
-    jax.block_until_ready(run(carry, jax.random.PRNGKey(2)))
-    rs = b * steps * 3 / (time.perf_counter() - t0)
-    print(f"env + filter, stage 2, batch {b}: {rs:,.0f} robot-steps/s")
-    records.append({"env_filter_robot_steps_per_s": rs, "batch": b, "iterations": fp.iterations, "horizon": fp.horizon})
-    write_results("filter", records, {"interventions_far": far})
+        carry = jax.device_put((obs, state, jnp.zeros((b, 3, fp.horizon, 2))), shard)
+        run = jax.jit(lambda c, key: jax.lax.scan(body, c, jax.random.split(key, steps)))
+        jax.block_until_ready(run(carry, jax.random.PRNGKey(1)))
+        best = float("inf")
+        for r in range(3):
+            t0 = time.perf_counter()
+            jax.block_until_ready(run(carry, jax.random.PRNGKey(2 + r)))
+            best = min(best, time.perf_counter() - t0)
+        return b * steps * 3 / best
+
+    for k in (10, 20):
+        for optimistic in (False, True):
+            fp = FilterParams(iterations=k)
+            rs = env_filter(fp, optimistic)
+            reset = f"optimistic 1/{ratio}" if optimistic else "per-env"
+            print(f"env + filter (K = {k}, {reset} reset), stage 2, batch {b}: {rs:,.0f} robot-steps/s")
+            records.append({"env_filter_robot_steps_per_s": rs, "batch": b, "iterations": k, "horizon": fp.horizon,
+                            "reset": reset})
+    write_results(args.name, records, {} if far is None else {"interventions_far": far})
 
 
 if __name__ == "__main__":
