@@ -189,14 +189,15 @@ def test_finite_for_degenerate_states(state_factory):
 
 def test_jit_and_vmap_without_retracing():
     traces = []
+    p = env.EnvParams(n_robots=3)  # retracing does not depend on the scenario; this one compiles fastest
 
     def counted(key, s, a):
         traces.append(1)
-        return env.step(key, s, a, P3)
+        return env.step(key, s, a, p)
 
     f = jax.jit(jax.vmap(counted))
     keys = jax.random.split(jax.random.PRNGKey(0), 8)
-    _, s = jax.vmap(env.reset, (0, None))(keys, P3)
+    _, s = jax.jit(jax.vmap(env.reset, (0, None)), static_argnums=1)(keys, p)
     for t in range(5):
         a = jax.random.uniform(jax.random.PRNGKey(t), (8, 3, 2))
         _, s, *_ = f(jax.random.split(jax.random.PRNGKey(t), 8), s, a)
@@ -257,34 +258,38 @@ def test_progress_term_is_the_centroids_progress_by_hand(state_factory):
 def test_optimistic_step_shares_resets_among_the_ended_environments():
     from jaxform.env.vec import optimistic_step
 
-    p = env.check_env_params(env.EnvParams(n_robots=3, n_static_min=3, n_static_max=3, max_steps=50))
-    b, ratio = 64, 8  # 8 resets per step
+    p = env.check_env_params(env.EnvParams(n_robots=3, n_static_min=1, n_static_max=1, max_steps=50))
+    b, ratio = 16, 4  # 4 resets per step
     _, s0 = jax.vmap(env.reset, (0, None))(jax.random.split(jax.random.PRNGKey(0), b), p)
     lo, hi = env.action_bounds(p)
     a = jax.random.uniform(jax.random.PRNGKey(1), (b, 3, 2), minval=lo, maxval=hi)
-    f = jax.jit(lambda k, s: optimistic_step(k, s, a, p, ratio))
     key = jax.random.PRNGKey(2)
-    for n_end in (5, 20):
+
+    @jax.jit
+    def both(s):
+        out = optimistic_step(key, s, a, p, ratio)
+        ref = jax.vmap(lambda k, st, act: env.step_env(k, st, act, p))(jax.random.split(jax.random.split(key)[0], b), s, a)
+        fresh_obs = jax.vmap(lambda st: observe(st, p, scan(st, p))[0])(out[1])  # of every returned state
+        return out, ref, fresh_obs
+
+    for n_end in (3, 7):
         # Exactly these environments reach the step limit now (fresh resets cannot collide or stall in one step).
         ending = np.zeros(b, bool)
         ending[np.random.default_rng(n_end).choice(b, n_end, replace=False)] = True
         s = s0.replace(step=jnp.where(jnp.asarray(ending), p.max_steps - 1, 0))
-        obs, s2, r, term, trunc, info = f(key, s)
+        (obs, s2, r, term, trunc, info), ref, fresh_obs = both(s)
         done = np.asarray(term | trunc)
         np.testing.assert_array_equal(done, ending)
         # The others took exactly the plain transition.
-        ref = jax.vmap(lambda k, st, act: env.step_env(k, st, act, p))(jax.random.split(jax.random.split(key)[0], b), s, a)
-        np.testing.assert_allclose(np.asarray(obs)[~done], np.asarray(ref[0])[~done], atol=1e-5)  # jit vs eager
-        np.testing.assert_allclose(np.asarray(r), np.asarray(ref[2]), atol=1e-5)
+        np.testing.assert_array_equal(np.asarray(obs)[~done], np.asarray(ref[0])[~done])
+        np.testing.assert_array_equal(np.asarray(r), np.asarray(ref[2]))
         # The ended ones start afresh, with the observation of their new state.
         assert np.all(np.asarray(s2.step)[done] == 0)
-        fresh = jax.tree.map(lambda x: x[done], s2)
-        np.testing.assert_allclose(np.asarray(obs)[done],
-                                   np.asarray(jax.vmap(lambda st: observe(st, p, scan(st, p))[0])(fresh)), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(obs)[done], np.asarray(fresh_obs)[done], atol=1e-6)
         starts = np.asarray(s2.pose)[done][:, 0, 0]  # in the order the environments ended
         assert bool(info["reset_shared"]) == (n_end > b // ratio)
         assert len(np.unique(starts)) == min(n_end, b // ratio)
-        if n_end > b // ratio:  # the k-th to end takes reset k mod 8
-            np.testing.assert_array_equal(starts[8:16], starts[:8])
+        if n_end > b // ratio:  # the k-th to end takes reset k mod 4
+            np.testing.assert_array_equal(starts[4:7], starts[:3])
     with pytest.raises(ValueError, match="reset_ratio"):
-        optimistic_step(key, s0, a, p, 7)
+        optimistic_step(key, s0, a, p, 3)
