@@ -53,9 +53,9 @@ def main():
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     from jaxform import env
+    from jaxform.env.vec import optimistic_step
     from jaxform.safety import FilterParams, shift, solve
     from jaxform.safety.reference import IpoptFilter
-    from jaxform.env.vec import optimistic_step
     from jaxform.safety.shield import filter_actions
 
     shard = NamedSharding(Mesh(jax.devices(), ("b",)), PartitionSpec("b"))

@@ -56,7 +56,7 @@ wait
 ev() { python -m jaxform.evaluate "$@"; }
 for p in goal goal_obstacles spath; do
   ev "$ROOT/ours_stage2" --protocol $p --filter paper
-  ev "$ROOT/ours_stage2" --protocol $p --filter certified
+  ev "$ROOT/ours_stage2" --protocol $p --filter certified --render "$([ "$p" = spath ] && echo 1 || echo 0)"
   ev "$ROOT/ours_stage2" --protocol $p --filter off
   ev "$ROOT/masac_stage2" --protocol $p --filter off
   ev "$ROOT/maddpg_stage2" --protocol $p --filter off
@@ -64,10 +64,9 @@ for p in goal goal_obstacles spath; do
   ev "$ROOT/maddpg_filter_stage2" --protocol $p --filter paper
   ev dmpc --config configs/paper_stage1.yaml --set train.out="$ROOT" --protocol $p --filter off
 done
-ev "$ROOT/ours_stage2" --protocol spath --filter certified --episodes 120 --render 1
-# Our other tables with the certified check (the report prefers it where it exists).
+# Our other tables with the certified check (the report prefers it where it exists); GIFs of the
+# five configurations (and, above, of an S-path) come from the same evaluation.
 for p in configs configs_obstacles more_obstacles generalisation; do
-  ev "$ROOT/ours_stage2" --protocol $p --filter certified
+  ev "$ROOT/ours_stage2" --protocol $p --filter certified --render "$([ "$p" = configs ] && echo 1 || echo 0)"
 done
-ev "$ROOT/ours_stage2" --protocol configs --filter certified --render 1
 python -m jaxform.report --root "$ROOT" --out docs/reproduction.md --notes docs/reproduction_notes.md

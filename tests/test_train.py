@@ -271,6 +271,8 @@ def test_training_learns_to_move_the_centroid_to_the_target(tmp_path):
     policy reached 1.7-1.9 m over three seeds. A milder collision penalty (-500, not -7000) keeps the
     small, short run from settling on standing still."""
     from jaxform import env
+    from jaxform.env.geometry import safe_norm
+    from jaxform.env.observation import centroid
     from jaxform.policy import actor_fn
 
     sections = config.load_dict({
@@ -288,7 +290,7 @@ def test_training_learns_to_move_the_centroid_to_the_target(tmp_path):
         def one(k):
             k0, k1 = jax.random.split(k)
             obs, s = env.reset(k0, p)
-            d0 = jnp.linalg.norm(jnp.mean(s.pose[:, :2], 0) - s.target)
+            d0 = safe_norm(centroid(s.pose) - s.target)
 
             def body(c, kk):
                 obs, s, alive, d = c
