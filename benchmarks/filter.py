@@ -1,17 +1,19 @@
 """Safety-filter speed and quality, IPOPT in the same run, and env + filter throughput.
 
-    python benchmarks/filter.py [--batches 1 64 1024 4096] [--iterations 10 20 50] [--quality 100]
+    python benchmarks/filter.py [--batches 1 64 1024 4096] [--iterations 10 20 50] [--exact-iterations 6 10]
     python benchmarks/filter.py --env-filter-only --name filter_env   # only the last figure
 
-- us per robot-solve at each batch and K (T = 20), cold (zero start) and warm (shifted previous
-  solution); the batch is sharded over the CPU cores.
+- for each solver (`filter.solver`: fast at --iterations, exact at --exact-iterations), us per
+  robot-solve at each batch and K (T = 20), cold (zero start) and warm (shifted previous solution);
+  the batch is sharded over the CPU cores.
 - quality against IPOPT on random instances, warm-started: median and p95 relative cost gap
   (against the better of a cold IPOPT start and one from the JAX solution) and the fraction of
   first actions within 2% of the control range; IPOPT's own time per solve.
 - interventions of the paper's filter when every clearance exceeds 0.5 m.
 - env + filter robot-steps/s at batch 4096 in stage 2 (random actions, all through the filter), for
-  K = 10 (the paper configs) and K = 20 (the default), with per-environment auto-reset and with
-  `env.vec.optimistic_step`'s shared resets (1 per 16 environments, docs/env.md).
+  the fast solver at K = 10 (the paper configs) and K = 20 (the default), with per-environment
+  auto-reset and with `env.vec.optimistic_step`'s shared resets (1 per 16 environments, docs/env.md),
+  and for the exact solver at K = 10 with shared resets.
 """
 
 from __future__ import annotations
@@ -40,7 +42,8 @@ def instances(n, seed, min_dist=0.2):
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 64, 1024, 4096])
-    ap.add_argument("--iterations", type=int, nargs="+", default=[10, 20, 50])
+    ap.add_argument("--iterations", type=int, nargs="+", default=[10, 20, 50], help="K for the fast solver")
+    ap.add_argument("--exact-iterations", type=int, nargs="+", default=[6, 10], help="K for the exact solver")
     ap.add_argument("--quality", type=int, default=100, help="instances compared with IPOPT per K")
     ap.add_argument("--devices", type=int, default=os.cpu_count())
     ap.add_argument("--env-filter-only", action="store_true", help="skip the solver and IPOPT figures")
@@ -60,8 +63,9 @@ def main():
 
     shard = NamedSharding(Mesh(jax.devices(), ("b",)), PartitionSpec("b"))
     records = []
-    for k in ([] if args.env_filter_only else args.iterations):
-        fp = FilterParams(iterations=k)
+    runs = [("fast", k) for k in args.iterations] + [("exact", k) for k in args.exact_iterations]
+    for solver, k in ([] if args.env_filter_only else runs):
+        fp = FilterParams(iterations=k, solver=solver)
         f = jax.jit(jax.vmap(lambda x, a, q, w: solve(x, a, q, w, fp)))
         # Quality, warm-started: solve cold, apply a_0, shift, solve at the next state.
         x0, pts, a_rl = instances(args.quality, seed=k)
@@ -81,7 +85,7 @@ def main():
         quality = {"median_gap": float(np.median(gaps)), "p95_gap": float(np.percentile(gaps, 95)),
                    "first_action_agree": float(np.mean(agree))}
         ipopt_us = 1e6 * float(np.median(t_ipopt))
-        print(f"K={k:3d}: median gap {quality['median_gap']:.2e}  p95 gap {quality['p95_gap']:.2e}  "
+        print(f"{solver} K={k:3d}: median gap {quality['median_gap']:.2e}  p95 gap {quality['p95_gap']:.2e}  "
               f"first action within 2%: {quality['first_action_agree']:.1%}  (IPOPT {ipopt_us / 1e3:.1f} ms/solve)")
         for b in args.batches:
             xb, pb, ab = instances(b, seed=b)
@@ -100,7 +104,8 @@ def main():
                     jax.block_until_ready(out)
                     best = min(best, time.perf_counter() - t0)
                 us = best / reps / b * 1e6
-                records.append({"batch": b, "horizon": fp.horizon, "iterations": k, "warm": warm, "us_per_solve": us,
+                records.append({"solver": solver, "batch": b, "horizon": fp.horizon, "iterations": k, "warm": warm,
+                                "us_per_solve": us,
                                 "ipopt_us_per_solve": ipopt_us, **quality})
                 print(f"  batch {b:5d} {'warm' if warm else 'cold'}: {us:8.2f} us per robot-solve")
 
@@ -119,11 +124,11 @@ def main():
 
     # Env + filter, stage 2, batch 4096.
     p = env.check_env_params(env.EnvParams(n_robots=3, n_static_min=3, n_static_max=3))
-    b, steps, ratio = 4096, 50, 16
+    b, ratio = 4096, 16
     obs, state = jax.jit(jax.vmap(env.reset, (0, None)), static_argnums=1)(jax.random.split(jax.random.PRNGKey(0), b), p)
     lo, hi = jnp.array([0.0, -0.75]), jnp.array([0.75, 0.75])
 
-    def env_filter(fp, optimistic):
+    def env_filter(fp, optimistic, steps):
         def body(c, key):
             obs, state, warm = c
             k_a, k_s = jax.random.split(key)
@@ -148,14 +153,14 @@ def main():
             best = min(best, time.perf_counter() - t0)
         return b * steps * 3 / best
 
-    for k in (10, 20):
-        for optimistic in (False, True):
-            fp = FilterParams(iterations=k)
-            rs = env_filter(fp, optimistic)
-            reset = f"optimistic 1/{ratio}" if optimistic else "per-env"
-            print(f"env + filter (K = {k}, {reset} reset), stage 2, batch {b}: {rs:,.0f} robot-steps/s")
-            records.append({"env_filter_robot_steps_per_s": rs, "batch": b, "iterations": k, "horizon": fp.horizon,
-                            "reset": reset})
+    for solver, k, optimistic in [("fast", 10, False), ("fast", 10, True), ("fast", 20, False), ("fast", 20, True),
+                                  ("exact", 10, True)]:
+        fp = FilterParams(iterations=k, solver=solver)
+        rs = env_filter(fp, optimistic, 50 if solver == "fast" else 10)
+        reset = f"optimistic 1/{ratio}" if optimistic else "per-env"
+        print(f"env + filter ({solver} K = {k}, {reset} reset), stage 2, batch {b}: {rs:,.0f} robot-steps/s")
+        records.append({"env_filter_robot_steps_per_s": rs, "solver": solver, "batch": b, "iterations": k,
+                        "horizon": fp.horizon, "reset": reset})
     write_results(args.name, records, {} if far is None else {"interventions_far": far})
 
 

@@ -86,17 +86,22 @@ def test_filter_slows_down_before_an_obstacle_ahead():
     assert float(a_safe[0]) < 0.75 - 0.05 and bool(info["changed"])
 
 
-def test_against_ipopt():
-    """Costs and first actions against IPOPT (the better of a cold and a JAX-initialised start)."""
-    n = 60
+@pytest.mark.parametrize("solver,n", [("fast", 60), ("exact", 80)])
+def test_against_ipopt(solver, n):
+    """Costs and first actions against IPOPT (the better of a cold and a JAX-initialised start).
+
+    Both solvers converge in the median; only the exact one also in the tail (p95), where the fast
+    one stops at the spurious "stop" KKT point or has not converged (docs/safety.md).
+    """
+    p = FilterParams(solver=solver, iterations=10 if solver == "exact" else 20)
     x0, pts, a_rl = random_instances(n, seed=11)
-    solve_b = jax.jit(jax.vmap(lambda x, a, q, w: solve(x, a, q, w, P)))
+    solve_b = jax.jit(jax.vmap(lambda x, a, q, w: solve(x, a, q, w, p)))
     a_cold, _, _ = solve_b(x0, a_rl, pts, jnp.zeros((n, 20, 2)))
     # Warm-started case: apply the first action, shift, solve again at the next state.
     x1 = np.asarray(jax.vmap(env.unicycle, (0, 0, None))(jnp.asarray(x0, jnp.float32), a_cold[:, 0], 0.1))
     warm = jax.vmap(shift)(a_cold)
     a_jax, j_jax, res = solve_b(x1, a_rl, pts, warm)
-    ref = IpoptFilter(P)
+    ref = IpoptFilter(p)
     gaps, agree = [], []
     for i in range(n):
         u1, j1, ok1 = ref.solve(x1[i], a_rl[i], pts[i])
@@ -108,11 +113,49 @@ def test_against_ipopt():
     gaps = np.array(gaps)
     assert np.median(gaps) <= 1e-4
     assert np.mean(agree) >= 0.9
+    if solver == "exact":
+        assert np.percentile(gaps, 95) <= 1e-2
+
+
+def test_exact_solver_escapes_the_stop_point():
+    """A robot facing a close point just off its heading: stopping is a KKT point (v = 0 at its
+    bound, and with v = 0 the positions do not depend on w). The fast solver and a cold IPOPT stay
+    there; the exact solver turns in place and drives off, at a lower cost than either, and IPOPT
+    started from its solution does not improve on it."""
+    x0, a_rl, warm = jnp.array([0.0, 0.0, 0.0]), jnp.array([0.3, 0.0]), jnp.zeros((20, 2))
+    pts = jnp.array([[-3.0, 3.0], [-3.0, -3.0], [0.22, -0.03]])
+    out = {s: jax.jit(lambda x, a, q, w, s=s: solve(x, a, q, w, FilterParams(solver=s, iterations=10)))(x0, a_rl, pts, warm)
+           for s in ("fast", "exact")}
+    assert float(jnp.max(out["fast"][0][1:, 0])) == 0.0  # stopped after a_0
+    assert float(out["exact"][1]) < float(out["fast"][1]) - 0.1
+    assert float(jnp.max(out["exact"][0][1:, 0])) > 0.5  # drives off
+    ref = IpoptFilter(P)
+    _, j_cold, ok_cold = ref.solve(np.asarray(x0), np.asarray(a_rl), np.asarray(pts))
+    _, j_from, ok_from = ref.solve(np.asarray(x0), np.asarray(a_rl), np.asarray(pts), warm_u=np.asarray(out["exact"][0]))
+    assert ok_cold and ok_from
+    assert float(out["exact"][1]) < j_cold - 0.1
+    assert float(out["exact"][1]) <= j_from * (1 + 1e-4)
+
+
+def test_cost_value_is_cost():
+    from jaxform.safety.nmpc import cost_value, escape_starts
+
+    x0, pts, a_rl = (jnp.asarray(v[0], jnp.float32) for v in random_instances(1, seed=5))
+    starts = escape_starts(jnp.zeros((20, 2)), a_rl, P)
+    assert starts.shape == (22, 20, 2)
+    np.testing.assert_allclose(np.asarray(starts[:, 0]), np.broadcast_to(np.asarray(a_rl), (22, 2)))
+    for a in starts:
+        assert float(cost_value(a, x0, a_rl, pts, P)) == pytest.approx(float(cost(a, x0, a_rl, pts, P)), rel=1e-5)
 
 
 def test_filter_config_errors_name_the_key():
     with pytest.raises(config.ConfigError, match="filter.mode"):
         check_filter_params(FilterParams(mode="magic"))
+    with pytest.raises(config.ConfigError, match="filter.solver"):
+        config.load_dict({}, ["filter.solver=newton"])
+    with pytest.raises(config.ConfigError, match="filter.screen"):
+        config.load_dict({}, ["filter.solver=exact", "filter.iterations=3"])
+    assert config.load_dict({}, ["filter.iterations=3"])["filter"].iterations == 3  # screen is for exact only
     with pytest.raises(config.ConfigError, match="filter.iterations: expected an integer"):
         config.load_dict({"filter": {"iterations": 2.5}})
     assert config.load_dict({}, ["filter.iterations=10"])["filter"].iterations == 10

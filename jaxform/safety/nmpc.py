@@ -6,9 +6,12 @@
 
 Single shooting over the control sequence a (T, 2); the state box is an exterior quadratic
 penalty (box_weight * sum relu(|p| - 4.65)^2). The neighbours and the nearest obstacle point are
-held fixed over the horizon. K Nesterov steps, each a gradient step scaled by a diagonal
-Gauss-Newton preconditioner and projected onto the control box. Warm start: the previous
-solution shifted by one. Everything is static-shaped, so it vmaps over robots and envs.
+held fixed over the horizon. Warm start: the previous solution shifted by one. Two solvers
+(`filter.solver`), both fixed-iteration and static-shaped, so they vmap over robots and envs:
+- fast: K Nesterov steps, each a gradient step scaled by a diagonal Gauss-Newton preconditioner and
+  projected onto the control box;
+- exact: escape starts (the problem has a spurious "stop" KKT point), safeguarded Nesterov steps and
+  a projected Newton-CG polish. It matches IPOPT in the tail too, at ~7x the cost (docs/safety.md).
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ import jax
 import jax.numpy as jnp
 
 from ..env.geometry import dot2, wrap_angle
-from .params import FilterParams
+from .params import N_ESCAPE_STARTS, FilterParams
 
 
 def rollout(x0: jax.Array, a: jax.Array, dt: float) -> jax.Array:
@@ -42,24 +45,47 @@ def _closeness(pos, points, p: FilterParams):
     return total
 
 
-def cost(a, x0, a_rl, points, p: FilterParams) -> jax.Array:
-    """The NMPC objective for controls a (T, 2); points (3, 2) = two neighbours, nearest obstacle."""
-    r0 = jnp.asarray(p.r0)
-    r = jnp.asarray(p.r)
+def cost_and_curvature(a, x0, a_rl, points, p: FilterParams):
+    """The NMPC objective for controls a (T, 2), and the Gauss-Newton curvature (T+1,) of its state
+    terms at each predicted position. The preconditioner needs the curvature and the forward pass has
+    it anyway: jax.grad(..., has_aux=True) returns it for free.
+
+    Each closeness term has curvature (20)^2 D e^(-20 d) in d; the box penalty adds 2 box_weight
+    where it is active.
+    """
     xs = rollout(x0, a, p.dt)
     dev = a_rl - a[0]
-    j = dot2(dev * r0, dev)
-    j = j + jnp.sum(a[1:] ** 2 * r)
-    j = j + jnp.sum(_closeness(xs[:, :2], points, p))
+    close = _closeness(xs[:, :2], points, p)  # (T+1,)
     over = jnp.maximum(jnp.abs(xs[1:, :2]) - p.state_box, 0.0)
-    return j + p.box_weight * jnp.sum(over ** 2)
+    j = dot2(dev * jnp.asarray(p.r0), dev) + jnp.sum(a[1:] ** 2 * jnp.asarray(p.r)) + jnp.sum(close)
+    j = j + p.box_weight * jnp.sum(over ** 2)
+    near_box = (jnp.abs(xs[:, 0]) > p.state_box - 0.1) | (jnp.abs(xs[:, 1]) > p.state_box - 0.1)
+    h = (2.0 * p.exp_scale) ** 2 * close + 2.0 * p.box_weight * near_box
+    return j, jax.lax.stop_gradient(h)
+
+
+def cost(a, x0, a_rl, points, p: FilterParams) -> jax.Array:
+    """The NMPC objective for controls a (T, 2); points (3, 2) = two neighbours, nearest obstacle."""
+    return cost_and_curvature(a, x0, a_rl, points, p)[0]
+
+
+def cost_value(a, x0, a_rl, points, p: FilterParams) -> jax.Array:
+    """`cost` for ranking starts and line searches, never differentiated: the same sum taken as a
+    dot product, since XLA's CPU reduction fusions do not vectorise the exp inside them (several times
+    faster batched; its gradient is slower, so `cost` keeps the plain sums)."""
+    xs = rollout(x0, a, p.dt)
+    dev = a_rl - a[0]
+    over = jnp.maximum(jnp.abs(xs[1:, :2]) - p.state_box, 0.0)
+    terms = jnp.concatenate([_closeness(xs[:, :2], points, p), p.box_weight * (over * over).reshape(-1),
+                             (a[1:] * a[1:] * jnp.asarray(p.r)).reshape(-1)])
+    return dot2(dev * jnp.asarray(p.r0), dev) + terms @ jnp.ones_like(terms)
 
 
 def _bounds(p: FilterParams):
     return jnp.array([p.v_min, -p.w_max]), jnp.array([p.v_max, p.w_max])
 
 
-def gauss_newton_diagonal(a, h, reg, dt: float) -> jax.Array:
+def gauss_newton_diagonal(a, h, reg, dt: float, v_floor: float = 0.1) -> jax.Array:
     """(T, 2) diagonal Gauss-Newton curvature for controls a (T, 2) of a unicycle rollout whose
     predicted positions k = 0..T carry curvature h (T+1,); reg (T, 2) is the controls' own.
 
@@ -74,24 +100,23 @@ def gauss_newton_diagonal(a, h, reg, dt: float) -> jax.Array:
     s0, s1, s2 = later(h), later(j * h), later(j * j * h)
     k = jnp.arange(t, dtype=a.dtype)
     hv = s0 * dt ** 2
-    lever = jnp.maximum(a[:, 0], 0.1) * dt * dt
+    lever = jnp.maximum(a[:, 0], v_floor) * dt * dt
     hw = lever ** 2 * (s2 - 2.0 * k * s1 + k * k * s0)
     return reg + jnp.stack([hv, hw], -1) + 1e-6
 
 
+def _reg_curvature(a, p: FilterParams) -> jax.Array:
+    return jnp.broadcast_to(2.0 * jnp.asarray(p.r), a.shape).at[0].add(2.0 * jnp.asarray(p.r0))
+
+
 def preconditioner(a, x0, points, p: FilterParams) -> jax.Array:
-    """(T, 2) diagonal Gauss-Newton curvature of the filter's cost at the start iterate.
+    """(T, 2) diagonal Gauss-Newton curvature of the filter's cost at controls a.
 
     Each closeness term has curvature (20)^2 D e^(-20 d) in d; the box penalty adds 2 box_weight
     where it is active.
     """
-    xs = rollout(x0, a, p.dt)
-    c2 = (2.0 * p.exp_scale) ** 2
-    h = c2 * _closeness(xs[:, :2], points, p)  # (T+1,) curvature at each predicted state
-    near_box = (jnp.abs(xs[:, 0]) > p.state_box - 0.1) | (jnp.abs(xs[:, 1]) > p.state_box - 0.1)
-    h = h + 2.0 * p.box_weight * near_box
-    reg = jnp.broadcast_to(2.0 * jnp.asarray(p.r), a.shape).at[0].add(2.0 * jnp.asarray(p.r0))
-    return gauss_newton_diagonal(a, h, reg, p.dt)
+    h = cost_and_curvature(a, x0, jnp.zeros(2, a.dtype), points, p)[1]
+    return gauss_newton_diagonal(a, h, _reg_curvature(a, p), p.dt)
 
 
 def projected_nesterov(grad, a0, scale, lo, hi, iterations: int):
@@ -105,13 +130,122 @@ def projected_nesterov(grad, a0, scale, lo, hi, iterations: int):
     return a
 
 
-def solve(x0, a_rl, points, warm, p: FilterParams):
-    """K projected Nesterov steps from `warm` (T, 2). Returns (a (T, 2), cost, residual)."""
+def escape_starts(warm, a_rl, p: FilterParams) -> jax.Array:
+    """(C, T, 2) starts: the warm start, a_RL held, stop, and escape manoeuvres, each with a_0 = a_RL.
+
+    A stopped robot (v = 0 after a_0) is a KKT point of the box-constrained problem: facing a close
+    point, the gradient pushes v below 0, and with v = 0 the positions do not depend on w. The better
+    solution turns away first and then drives off, which first-order steps from "stop" never find. The
+    escapes: drive off at decaying speed while turning +-w_max for 1, 2, 3 or 5 steps (or straight), and
+    turn in place for 2-10 steps before driving off.
+    """
+    t = p.horizon
+    k = jnp.arange(t, dtype=warm.dtype)[:, None]  # (T, 1)
+    go = p.v_max * 0.85 ** jnp.maximum(k - 1.0, 0.0)  # decaying: later speed costs R, far points cost nothing
+    turn = lambda s, m: jnp.where((k >= 1) & (k <= m), s * p.w_max, 0.0)  # noqa: E731
+    out = [warm, jnp.broadcast_to(a_rl, warm.shape), jnp.zeros_like(warm), jnp.concatenate([go, 0.0 * k], 1)]
+    for s in (-1.0, 1.0):
+        out += [jnp.concatenate([go, turn(s, m)], 1) for m in (1, 2, 3, 5)]
+        out += [jnp.concatenate([jnp.where(k > m, p.v_max * 0.85 ** jnp.maximum(k - m - 1.0, 0.0), 0.0), turn(s, m)], 1)
+                for m in (2, 4, 6, 8, 10)]
     lo, hi = _bounds(p)
-    a0 = jnp.clip(warm, lo, hi)
-    scale = p.step / preconditioner(a0, x0, points, p)
-    a = projected_nesterov(lambda y: jax.grad(cost)(y, x0, a_rl, points, p), a0, scale, lo, hi, p.iterations)
-    # One value-and-gradient at the end (a separate forward-only cost is slower on CPU than both).
+    starts = jnp.clip(jnp.stack(out), lo, hi)  # (C, T, 2)
+    assert starts.shape[0] == N_ESCAPE_STARTS
+    return starts.at[:, 0].set(jnp.clip(a_rl, lo, hi))
+
+
+def iterate(a0, x0, a_rl, points, p: FilterParams, iterations: int) -> jax.Array:
+    """`iterations` safeguarded projected Nesterov steps from a0 (T, 2).
+
+    Safeguards, each because plain steps diverged on warm starts: the preconditioner is recomputed at
+    every extrapolated point (far from every point the curvature is only 2R, so a step sized at the start
+    is huge once the trajectory nears one); each step is clipped to `max_step` per control; and the
+    momentum restarts whenever a step goes uphill (O'Donoghue and Candes' gradient restart).
+    """
+    lo, hi = _bounds(p)
+    reg = _reg_curvature(a0, p)
+    grad = jax.grad(cost_and_curvature, has_aux=True)
+
+    def body(carry, _):
+        a, a_prev, t = carry
+        y = a + (t / (t + 3.0)) * (a - a_prev)
+        g, h = grad(y, x0, a_rl, points, p)
+        step = jnp.clip(p.step * g / gauss_newton_diagonal(y, h, reg, p.dt), -p.max_step, p.max_step)
+        a_new = jnp.clip(y - step, lo, hi)
+        uphill = jnp.sum(g * (a_new - a)) > 0
+        return (a_new, jnp.where(uphill, a_new, a), jnp.where(uphill, 0.0, t + 1.0)), None
+
+    (a, _, _), _ = jax.lax.scan(body, (a0, a0, jnp.zeros((), a0.dtype)), None, length=iterations)
+    return a
+
+
+def newton_cg(a, x0, a_rl, points, p: FilterParams) -> jax.Array:
+    """`p.newton` projected Newton steps from a (T, 2), each solved by `p.cg_iterations` of CG.
+
+    The first-order steps find the basin but converge slowly along its flat directions (later
+    controls cost only R = 0.001); a few Newton steps finish it. Matrix-free: Hessian-vector products
+    by forward-over-reverse autodiff (dense 40 x 40 factorisations are very slow batched on CPU).
+    Controls at a bound whose gradient points outward are held (Bertsekas' projected Newton); CG stops
+    at negative curvature; the step length is the best of a few, kept only if the cost goes down.
+    """
+    lo, hi = _bounds(p)
+    grad = jax.grad(cost)
+
+    def newton_step(a, _):
+        g = grad(a, x0, a_rl, points, p)
+        free = ~(((a <= lo) & (g > 0)) | ((a >= hi) & (g < 0)))  # (T, 2)
+        hvp = lambda v: jnp.where(free, jax.jvp(lambda z: grad(z, x0, a_rl, points, p), (a,),  # noqa: E731
+                                                (jnp.where(free, v, 0.0),))[1], 0.0)
+        b = -jnp.where(free, g, 0.0)
+
+        def cg(carry, _):
+            d, r, q, done = carry
+            hq = hvp(q)
+            curv = jnp.sum(q * hq)
+            stop = done | (curv <= 1e-12 * jnp.sum(q * q))  # negative curvature (or converged): stop here
+            rr = jnp.sum(r * r)
+            alpha = rr / jnp.where(stop, 1.0, curv)
+            r_new = r - alpha * hq
+            q_new = r_new + jnp.sum(r_new * r_new) / jnp.maximum(rr, 1e-30) * q
+            return (jnp.where(stop, d, d + alpha * q), jnp.where(stop, r, r_new), jnp.where(stop, q, q_new), stop), None
+
+        (d, _, _, _), _ = jax.lax.scan(cg, (jnp.zeros_like(a), b, b, jnp.array(False)), None, length=p.cg_iterations)
+        d = jnp.where(jnp.any(d != 0), d, b)  # negative curvature at the first CG step: steepest descent
+        trial = jnp.clip(a + jnp.array([1.0, 0.5, 0.25, 0.1, 0.03])[:, None, None] * d, lo, hi)  # (5, T, 2)
+        j = jax.vmap(lambda z: cost_value(z, x0, a_rl, points, p))(trial)
+        better = jnp.min(j) < cost_value(a, x0, a_rl, points, p)
+        return jnp.where(better, trial[jnp.argmin(j)], a), None
+
+    a, _ = jax.lax.scan(newton_step, a, None, length=p.newton)
+    return a
+
+
+def solve(x0, a_rl, points, warm, p: FilterParams):
+    """Solve one robot's NMPC from `warm` (T, 2). Returns (a (T, 2), cost, residual).
+
+    `p.solver`:
+    - "fast": K projected Nesterov steps from the warm start, preconditioned at the start iterate.
+      What every training in docs/ used; converges in the median, not in the tail (docs/safety.md).
+    - "exact": every escape start gets `screen` safeguarded steps, the best `starts` of them the
+      remaining K - screen, the best of those `newton` projected Newton-CG steps. Matches IPOPT.
+    """
+    lo, hi = _bounds(p)
+    warm = jnp.clip(warm, lo, hi)
+    if p.solver == "fast":
+        scale = p.step / preconditioner(warm, x0, points, p)
+        a = projected_nesterov(lambda y: jax.grad(cost)(y, x0, a_rl, points, p), warm, scale, lo, hi, p.iterations)
+    else:
+        starts = escape_starts(warm, a_rl, p)  # (C, T, 2)
+        if p.screen:
+            starts = jax.vmap(lambda a: iterate(a, x0, a_rl, points, p, p.screen))(starts)
+        j0 = jax.vmap(lambda a: cost_value(a, x0, a_rl, points, p))(starts)  # (C,)
+        if p.starts == 1:
+            a = iterate(starts[jnp.argmin(j0)], x0, a_rl, points, p, p.iterations - p.screen)
+        else:
+            best = jax.lax.top_k(-j0, p.starts)[1]
+            a = jax.vmap(lambda a: iterate(a, x0, a_rl, points, p, p.iterations - p.screen))(starts[best])
+            a = a[jnp.argmin(jax.vmap(lambda s: cost_value(s, x0, a_rl, points, p))(a))]
+        a = newton_cg(a, x0, a_rl, points, p)
     j, g = jax.value_and_grad(cost)(a, x0, a_rl, points, p)
     # Projected-gradient residual: zero exactly at a KKT point of the box-constrained problem.
     residual = jnp.max(jnp.abs(a - jnp.clip(a - g, lo, hi)))
@@ -133,12 +267,6 @@ def nmpc_filter(p: FilterParams, robot_state, neighbours, obstacle_point, a_rl, 
     chex.assert_shape(warm, (p.horizon, 2))
     points = jnp.concatenate([neighbours, obstacle_point[None]], 0)
     a, j, residual = solve(robot_state, a_rl, points, warm, p)
-    if p.starts == 2:
-        # The problem has local minima (stop now vs. keep moving away); a second start from a_RL
-        # held over the horizon finds the moving one, at twice the cost.
-        a2, j2, r2 = solve(robot_state, a_rl, points, jnp.broadcast_to(a_rl, warm.shape), p)
-        better = j2 < j
-        a, j, residual = jnp.where(better, a2, a), jnp.minimum(j, j2), jnp.where(better, r2, residual)
     a_safe = a[0]
     delta = jnp.abs(a_safe - a_rl)
     info = {"changed": jnp.max(delta) > p.changed_tol, "delta": delta, "cost": j, "residual": residual,

@@ -8,7 +8,9 @@ from flax import struct
 
 from ..env.params import ParamsError
 
+N_ESCAPE_STARTS = 22  # nmpc.escape_starts' C
 MODES = ("paper", "certified", "off")
+SOLVERS = ("fast", "exact")
 
 
 @struct.dataclass
@@ -16,7 +18,13 @@ class FilterParams:
     mode: str = struct.field(pytree_node=False, default="paper")  # paper | certified | off
     horizon: int = struct.field(pytree_node=False, default=20)  # T steps
     iterations: int = struct.field(pytree_node=False, default=20)  # K projected-gradient steps
-    starts: int = struct.field(pytree_node=False, default=1)  # 2: also start from a_RL held over T
+    solver: str = struct.field(pytree_node=False, default="fast")  # fast | exact (nmpc.solve)
+    # --- the exact solver only ---
+    screen: int = struct.field(pytree_node=False, default=3)  # steps every escape start gets before ranking
+    starts: int = struct.field(pytree_node=False, default=1)  # best starts that get the remaining steps
+    newton: int = struct.field(pytree_node=False, default=2)  # projected Newton-CG steps at the end
+    cg_iterations: int = struct.field(pytree_node=False, default=5)  # CG iterations per Newton step
+    max_step: float = 0.1  # per-step trust region on each control
     dt: float = 0.1
     r0: Tuple[float, float] = struct.field(pytree_node=False, default=(10.0, 10.0))  # deviation from a_RL
     r: Tuple[float, float] = struct.field(pytree_node=False, default=(0.001, 0.001))  # later controls
@@ -45,7 +53,12 @@ def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParam
     req(p.mode in MODES, "mode", f"must be one of {MODES}, got {p.mode!r}")
     req(p.horizon >= 1, "horizon", "must be at least 1")
     req(p.iterations >= 1, "iterations", "must be at least 1")
-    req(p.starts in (1, 2), "starts", "must be 1 (warm start) or 2 (warm start and a_RL held)")
+    req(p.solver in SOLVERS, "solver", f"must be one of {SOLVERS}, got {p.solver!r}")
+    req(1 <= p.starts <= N_ESCAPE_STARTS, "starts", f"must be in 1..{N_ESCAPE_STARTS} (the escape starts)")
+    req(p.solver == "fast" or 0 <= p.screen < p.iterations, "screen", "must be in 0..iterations - 1 (solver exact)")
+    req(p.max_step > 0, "max_step", "must be positive")
+    req(p.newton >= 0, "newton", "must be non-negative")
+    req(p.cg_iterations >= 1, "cg_iterations", "must be at least 1")
     req(p.dt > 0, "dt", "must be positive")
     req(len(p.r0) == 2 and min(p.r0) > 0, "r0", "two positive weights (v, w)")
     req(len(p.r) == 2 and min(p.r) >= 0, "r", "two non-negative weights (v, w)")
