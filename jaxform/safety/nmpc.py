@@ -85,7 +85,7 @@ def _bounds(p: FilterParams):
     return jnp.array([p.v_min, -p.w_max]), jnp.array([p.v_max, p.w_max])
 
 
-def gauss_newton_diagonal(a, h, reg, dt: float, v_floor: float = 0.1) -> jax.Array:
+def gauss_newton_diagonal(a, h, reg, dt: float) -> jax.Array:
     """(T, 2) diagonal Gauss-Newton curvature for controls a (T, 2) of a unicycle rollout whose
     predicted positions k = 0..T carry curvature h (T+1,); reg (T, 2) is the controls' own.
 
@@ -100,7 +100,7 @@ def gauss_newton_diagonal(a, h, reg, dt: float, v_floor: float = 0.1) -> jax.Arr
     s0, s1, s2 = later(h), later(j * h), later(j * j * h)
     k = jnp.arange(t, dtype=a.dtype)
     hv = s0 * dt ** 2
-    lever = jnp.maximum(a[:, 0], v_floor) * dt * dt
+    lever = jnp.maximum(a[:, 0], 0.1) * dt * dt
     hw = lever ** 2 * (s2 - 2.0 * k * s1 + k * k * s0)
     return reg + jnp.stack([hv, hw], -1) + 1e-6
 
@@ -110,11 +110,7 @@ def _reg_curvature(a, p: FilterParams) -> jax.Array:
 
 
 def preconditioner(a, x0, points, p: FilterParams) -> jax.Array:
-    """(T, 2) diagonal Gauss-Newton curvature of the filter's cost at controls a.
-
-    Each closeness term has curvature (20)^2 D e^(-20 d) in d; the box penalty adds 2 box_weight
-    where it is active.
-    """
+    """(T, 2) diagonal Gauss-Newton curvature of the filter's cost at controls a."""
     h = cost_and_curvature(a, x0, jnp.zeros(2, a.dtype), points, p)[1]
     return gauss_newton_diagonal(a, h, _reg_curvature(a, p), p.dt)
 
