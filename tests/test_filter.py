@@ -141,9 +141,9 @@ def test_cost_value_is_cost():
     from jaxform.safety.nmpc import cost_value, escape_starts
 
     x0, pts, a_rl = (jnp.asarray(v[0], jnp.float32) for v in random_instances(1, seed=5))
-    starts = escape_starts(jnp.zeros((20, 2)), a_rl, P)
-    assert starts.shape == (22, 20, 2)
-    np.testing.assert_allclose(np.asarray(starts[:, 0]), np.broadcast_to(np.asarray(a_rl), (22, 2)))
+    starts = escape_starts(jnp.zeros((20, 2)), a_rl, x0, pts, P)
+    assert starts.shape == (13, 20, 2)
+    np.testing.assert_allclose(np.asarray(starts[:, 0]), np.broadcast_to(np.asarray(a_rl), (13, 2)))
     for a in starts:
         assert float(cost_value(a, x0, a_rl, pts, P)) == pytest.approx(float(cost(a, x0, a_rl, pts, P)), rel=1e-5)
 

@@ -8,7 +8,7 @@ from flax import struct
 
 from ..env.params import ParamsError
 
-N_ESCAPE_STARTS = 22  # nmpc.escape_starts' C
+N_ESCAPE_STARTS = 13  # nmpc.escape_starts' C
 MODES = ("paper", "certified", "off")
 SOLVERS = ("fast", "exact")
 
