@@ -11,7 +11,7 @@ held fixed over the horizon. Warm start: the previous solution shifted by one. T
 - fast: K Nesterov steps, each a gradient step scaled by a diagonal Gauss-Newton preconditioner and
   projected onto the control box;
 - exact: escape starts (the problem has a spurious "stop" KKT point), safeguarded Nesterov steps and
-  a projected Newton-CG polish. It matches IPOPT in the tail too, at ~7x the cost (docs/safety.md).
+  a projected Newton-CG polish. It matches IPOPT in the tail too, at 4-7x the cost (docs/safety.md).
 """
 
 from __future__ import annotations
@@ -142,12 +142,12 @@ def escape_starts(warm, a_rl, x0, points, p: FilterParams) -> jax.Array:
     nearest = gap[jnp.argmin(jnp.sum(gap * gap, -1))]
     left = jnp.cos(x0[2]) * nearest[1] - jnp.sin(x0[2]) * nearest[0] > 0  # the nearest point is on the left
     w = jnp.where(left, -p.w_max, p.w_max)
-    go = p.v_max * 0.85 ** jnp.maximum(k - 1.0, 0.0)  # decaying: later speed costs R, far points cost nothing
+    # Drive off after step m at decaying speed: later speed costs R, far points cost nothing.
+    drive = lambda m: jnp.where(k > m, p.v_max * 0.85 ** jnp.maximum(k - m - 1.0, 0.0), 0.0)  # noqa: E731
     turn = lambda m: jnp.where((k >= 1) & (k <= m), w, 0.0)  # noqa: E731
-    out = [warm, jnp.broadcast_to(a_rl, warm.shape), jnp.zeros_like(warm), jnp.concatenate([go, 0.0 * k], 1)]
-    out += [jnp.concatenate([go, turn(m)], 1) for m in (1, 2, 3, 5)]
-    out += [jnp.concatenate([jnp.where(k > m, p.v_max * 0.85 ** jnp.maximum(k - m - 1.0, 0.0), 0.0), turn(m)], 1)
-            for m in (2, 4, 6, 8, 10)]
+    out = [warm, jnp.broadcast_to(a_rl, warm.shape), jnp.zeros_like(warm), jnp.concatenate([drive(0), 0.0 * k], 1)]
+    out += [jnp.concatenate([drive(0), turn(m)], 1) for m in (1, 2, 3, 5)]  # while turning
+    out += [jnp.concatenate([drive(m), turn(m)], 1) for m in (2, 4, 6, 8, 10)]  # after turning in place
     lo, hi = _bounds(p)
     starts = jnp.clip(jnp.stack(out), lo, hi)  # (C, T, 2)
     assert starts.shape[0] == N_ESCAPE_STARTS
@@ -211,10 +211,9 @@ def newton_cg(a, x0, a_rl, points, p: FilterParams) -> jax.Array:
 
         (d, _, _, _), _ = jax.lax.scan(cg, (jnp.zeros_like(a), b, b, jnp.array(False)), None, length=p.cg_iterations)
         d = jnp.where(jnp.any(d != 0), d, b)  # negative curvature at the first CG step: steepest descent
-        trial = jnp.clip(a + jnp.array([1.0, 0.5, 0.25, 0.1, 0.03])[:, None, None] * d, lo, hi)  # (5, T, 2)
-        j = jax.vmap(lambda z: cost_value(z, x0, a_rl, points, p))(trial)
-        better = jnp.min(j) < cost_value(a, x0, a_rl, points, p)
-        return jnp.where(better, trial[jnp.argmin(j)], a), None
+        # Length 0 first: on ties argmin keeps a, so a step is taken only if the cost goes down.
+        trial = jnp.clip(a + jnp.array([0.0, 1.0, 0.5, 0.25, 0.1, 0.03])[:, None, None] * d, lo, hi)  # (6, T, 2)
+        return trial[jnp.argmin(jax.vmap(lambda z: cost_value(z, x0, a_rl, points, p))(trial))], None
 
     a, _ = jax.lax.scan(newton_step, a, None, length=p.newton)
     return a
