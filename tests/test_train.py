@@ -101,7 +101,8 @@ def test_buffer_wraps_around():
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     """Two seeds: run a uninterrupted (4 iterations, 2 segments, traces counted); run b stopped after
-    one segment, then resumed. Shared by the tests below: each training program compile costs ~15 s."""
+    one segment, then resumed. Shared by the tests below (one xdist group, so one worker builds them):
+    each training program compile costs ~15 s."""
     root = tmp_path_factory.mktemp("runs")
     traces = []
     real = train.make_iteration
@@ -126,12 +127,14 @@ def runs(tmp_path_factory):
     return root, a, b, (n_traces, time.perf_counter() - t)
 
 
+@pytest.mark.xdist_group("runs")
 def test_a_run_compiles_its_training_program_once(runs):
     _, a, _, (n_traces, _) = runs
     np.testing.assert_array_equal(np.asarray(a.iteration), [4, 4])
     assert n_traces == 1  # two segments, one trace
 
 
+@pytest.mark.xdist_group("runs")
 def test_resume_equals_uninterrupted(runs):
     root, a, b, (_, resume_s) = runs
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):  # the full state: learner, buffer, envs, RNG
@@ -148,6 +151,7 @@ def test_resume_equals_uninterrupted(runs):
     assert walls[-1] >= first + 0.5 * resume_s
 
 
+@pytest.mark.xdist_group("runs")
 def test_stage_two_starts_from_stage_ones_agents(runs):
     # Another scenario (obstacle slots change the state's structure), the agents of run a; with the
     # warm-up longer than the run no update happens, so the learner is still exactly a's.
@@ -164,6 +168,7 @@ def test_stage_two_starts_from_stage_ones_agents(runs):
     assert ts.env_state.obstacles.circle_pos.shape == (2, 4, 2, 2)  # (seeds, E, slots, xy)
 
 
+@pytest.mark.xdist_group("runs")
 def test_policy_load_and_goal_evaluation(runs):
     from jaxform import evaluate, policy
 
