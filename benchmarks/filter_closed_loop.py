@@ -1,0 +1,107 @@
+"""The safety filter's accuracy on the problems it meets in closed loop, against IPOPT.
+
+`benchmarks/filter.py` scores the solvers on drawn instances with all three points (both neighbours
+and the obstacle point) 0.2-1.2 m from the robot: a deliberately hard set. This script asks what the
+tail costs in use: it runs a trained policy with the filter in its own closed loop (each solver
+warm-starts from its own previous solution, as in training), records every robot's filter problem,
+and compares the solver's cost with IPOPT's (the better of a cold start and one from the solver's
+solution) on a sample of them:
+- "all": problems drawn uniformly from the closed-loop steps;
+- "engaged": problems where some point is within 0.5 m, the ones where the filter matters.
+
+    python benchmarks/filter_closed_loop.py --run runs/repro/ours_q_stage2
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from common import setup_host_devices, write_results  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--run", default="runs/repro/ours_q_stage2", help="trained run whose policy proposes the actions")
+    ap.add_argument("--solvers", nargs="+", default=["fast:10", "fast:20", "exact:6"],
+                    help="SOLVER:K[:KEY=VALUE...], e.g. fast:10:step=0.8 (numeric filter keys)")
+    ap.add_argument("--episodes", type=int, default=64)
+    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--sample", type=int, default=200, help="problems compared with IPOPT per set")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--name", default="filter_closed_loop")
+    args = ap.parse_args()
+    setup_host_devices(1)
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxform import env
+    from jaxform.evaluate import policy_and_sections
+    from jaxform.safety import nmpc
+    from jaxform.safety.reference import IpoptFilter
+    from jaxform.safety.shield import perceived_points
+
+    act, sections, _ = policy_and_sections(args.run)
+    p = sections["env"]
+    records = []
+    for spec in args.solvers:
+        solver, k, *extra = spec.split(":")
+        kw = {key: float(v) for key, v in (e.split("=") for e in extra)}
+        fp = sections["filter"].replace(mode="paper", solver=solver, iterations=int(k), **kw)
+
+        def episode(key):
+            k0, k1 = jax.random.split(key)
+            obs, s = env.reset(k0, p)
+
+            def body(c, kk):
+                obs, s, warm, active = c
+                a_rl = act(obs)
+                nbrs, obstacle = perceived_points(obs, s.pose, p)
+                points = jnp.concatenate([nbrs, obstacle[:, None]], 1)  # (N, 3, 2)
+                a, j, _ = jax.vmap(lambda x, ar, q, w: nmpc.solve(x, ar, q, w, fp))(s.pose, a_rl, points, warm)
+                problem = {"x0": s.pose, "points": points, "a_rl": a_rl, "warm": warm, "a": a, "cost": j,
+                           "active": jnp.broadcast_to(active, a_rl.shape[:1])}
+                obs, s, _, term, trunc, _ = env.step(kk, s, a[:, 0], p, a_rl)
+                return (obs, s, jax.vmap(nmpc.shift)(a), active & ~(term | trunc)), problem
+
+            warm = jnp.zeros((p.n_robots, fp.horizon, 2))
+            return jax.lax.scan(body, (obs, s, warm, jnp.bool_(True)), jax.random.split(k1, args.steps))[1]
+
+        t0 = time.perf_counter()
+        rec = jax.jit(jax.vmap(episode))(jax.random.split(jax.random.PRNGKey(args.seed), args.episodes))
+        rec = {key: np.asarray(v).reshape((-1,) + v.shape[3:]) for key, v in rec.items()}  # (E * steps * N, ...)
+        loop_s = time.perf_counter() - t0
+        live = rec["active"]
+        dmin = np.min(np.linalg.norm(rec["points"] - rec["x0"][:, None, :2], axis=-1), -1)
+        rng = np.random.default_rng(args.seed)
+        ref = IpoptFilter(fp)
+        for name, mask in [("all", live), ("engaged", live & (dmin < 0.5))]:
+            idx = np.flatnonzero(mask)
+            idx = rng.choice(idx, min(args.sample, idx.size), replace=False)
+            gaps, agree = [], []
+            for i in idx:
+                x, pts, ar = rec["x0"][i], rec["points"][i], rec["a_rl"][i]
+                u1, j1, ok1 = ref.solve(x, ar, pts)
+                u2, j2, ok2 = ref.solve(x, ar, pts, warm_u=rec["a"][i])
+                j_best, u_best = (j1, u1) if (ok1 and (j1 <= j2 or not ok2)) else (j2, u2)
+                gaps.append((float(rec["cost"][i]) - j_best) / max(abs(j_best), 1e-3))
+                agree.append(bool(np.all(np.abs(rec["a"][i, 0] - u_best[0]) <= 0.02 * np.array([0.75, 1.5]))))
+            gaps = np.array(gaps)
+            r = {"solver": solver, "iterations": int(k), **kw, "horizon": fp.horizon, "set": name,
+                 "share_of_problems": float(mask.sum() / live.sum()), "problems": int(idx.size),
+                 "median_gap": float(np.median(gaps)), "p95_gap": float(np.percentile(gaps, 95)),
+                 "share_above_1e-2": float(np.mean(gaps > 1e-2)), "first_action_agree": float(np.mean(agree)),
+                 "closed_loop_problems": int(live.sum()), "closed_loop_s": loop_s}
+            records.append(r)
+            print(f"{spec:18s} {name:8s} ({r['share_of_problems']:6.1%} of {live.sum()} problems): "
+                  f"median gap {r['median_gap']:.1e}  p95 {r['p95_gap']:.1e}  >1e-2 {r['share_above_1e-2']:.1%}  "
+                  f"first action within 2% {r['first_action_agree']:.1%}", flush=True)
+    write_results(args.name, records, {"run": args.run, "episodes": args.episodes, "steps": args.steps})
+
+
+if __name__ == "__main__":
+    main()
