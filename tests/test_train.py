@@ -100,15 +100,15 @@ def test_buffer_wraps_around():
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """Two seeds: run a uninterrupted (4 iterations, 2 segments, traces counted); run b stopped after
-    one segment, then resumed. Shared by the tests below (one xdist group, so one worker builds them):
-    each training program compile costs ~15 s."""
+    """Two seeds: run a uninterrupted (4 iterations, 2 segments, traces counted); run b interrupted
+    (KeyboardInterrupt) right after its first checkpoint, then resumed. Shared by the tests below (one
+    xdist group, so one worker builds them): each training program compile costs ~15 s."""
     root = tmp_path_factory.mktemp("runs")
     traces = []
-    real = train.make_iteration
+    real_iteration, real_save = train.make_iteration, train.save
 
     def counting(sections):
-        it = real(sections)
+        it = real_iteration(sections)
 
         def wrapped(ts, x):
             traces.append(1)
@@ -116,12 +116,18 @@ def runs(tmp_path_factory):
 
         return wrapped
 
+    def interrupted(*args, **kw):
+        real_save(*args, **kw)
+        raise KeyboardInterrupt
+
     full = tiny_sections(seeds=2, keep_checkpoints=1)
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(train, "make_iteration", counting)
         a = train.train(full, str(root / "a"), progress=False)
     n_traces = len(traces)
-    train.train(tiny_sections(seeds=2, iterations=2, keep_checkpoints=1), str(root / "b"), progress=False)
+    with pytest.MonkeyPatch.context() as mp, pytest.raises(KeyboardInterrupt):
+        mp.setattr(train, "save", interrupted)
+        train.train(full, str(root / "b"), progress=False)
     t = time.perf_counter()
     b = train.train(full, str(root / "b"), resume=True, progress=False)
     return root, a, b, (n_traces, time.perf_counter() - t)
