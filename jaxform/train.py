@@ -227,6 +227,23 @@ def restore(path: str, like: TrainState) -> TrainState:
     return jax.tree_util.tree_unflatten(treedef, [saved.get(jax.tree_util.keystr(k), v) for k, v in paths])
 
 
+def restore_learner(path: str, sections):
+    """Only the learner (networks, optimisers, temperature) of the full checkpoint at `path`, saved by a
+    run with `sections`. Nothing else is read or allocated: at 3 seeds the replay buffers alone are ~4 GB,
+    and restoring the whole state for its learner ran a 24 GB machine out of memory."""
+    import orbax.checkpoint as ocp
+
+    like = jax.eval_shape(lambda: init_seeds(sections)).learner
+    paths, treedef = jax.tree_util.tree_flatten_with_path(like)
+    keys = [".learner" + jax.tree_util.keystr(k) for k, _ in paths]
+    abstract = {k: ocp.utils.to_shape_dtype_struct(v) for k, (_, v) in zip(keys, paths) if np.prod(v.shape) > 0}
+    with ocp.PyTreeCheckpointer() as ck:
+        saved = ck.restore(path, args=ocp.args.PyTreeRestore(
+            item=abstract, restore_args=ocp.checkpoint_utils.construct_restore_args(abstract), partial_restore=True))
+    return jax.tree_util.tree_unflatten(treedef, [jnp.asarray(saved[k]) if k in abstract else jnp.zeros(v.shape, v.dtype)
+                                                  for k, (_, v) in zip(keys, paths)])
+
+
 def load_sections(run_dir: str):
     with open(os.path.join(run_dir, "config.yaml")) as f:
         return cfg_mod.load_dict(cfg_mod.yaml_load(f))
@@ -251,8 +268,7 @@ def train(sections, run_dir: str, resume: bool = False, progress: bool = True, l
             raise cfg_mod.ConfigError("train.init_from", f"no checkpoint in {tc.init_from}")
         # The source run's own structure (its scenario may have other obstacle slots); only its
         # agents are taken: stage 2 starts from stage 1's agents (paper V).
-        prev = restore(src, init_seeds(load_sections(tc.init_from)))
-        ts = ts.replace(learner=prev.learner)
+        ts = ts.replace(learner=restore_learner(src, load_sections(tc.init_from)))
     prior_wall = 0.0
     if resume:
         src = latest_checkpoint(run_dir)
