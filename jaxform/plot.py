@@ -49,14 +49,14 @@ def plot(run_dirs, out: str, window: int = 5) -> str:
     fig, axes = plt.subplots(1, len(PANELS), figsize=(4 * len(PANELS), 3.2))
     for run in run_dirs:
         m = read_seeds(run)
-        x = m["env_steps"][0]
+        x = m["env_steps"][0] / 1e6
         for ax, (col, title) in zip(axes, PANELS):
             ys = np.stack([smooth(y, window) for y in m[col]])
             mu, sd = np.nanmean(ys, 0), np.nanstd(ys, 0)
             ax.plot(x, mu, label=os.path.basename(os.path.normpath(run)))
             ax.fill_between(x, mu - sd, mu + sd, alpha=0.25)
             ax.set_title(title, fontsize=9)
-            ax.set_xlabel("environment steps")
+            ax.set_xlabel("environment steps (millions)")
     axes[0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out, dpi=100)
