@@ -156,6 +156,10 @@ def test_filter_config_errors_name_the_key():
     with pytest.raises(config.ConfigError, match="filter.screen"):
         config.load_dict({}, ["filter.solver=exact", "filter.iterations=3"])
     assert config.load_dict({}, ["filter.iterations=3"])["filter"].iterations == 3  # screen is for exact only
+    with pytest.raises(config.ConfigError, match="filter.screened"):
+        config.load_dict({}, ["filter.screened=14"])
+    with pytest.raises(config.ConfigError, match="filter.starts: must be in 1..screened"):
+        config.load_dict({}, ["filter.screened=2", "filter.starts=3"])
     with pytest.raises(config.ConfigError, match="filter.iterations: expected an integer"):
         config.load_dict({"filter": {"iterations": 2.5}})
     assert config.load_dict({}, ["filter.iterations=10"])["filter"].iterations == 10

@@ -11,7 +11,7 @@ held fixed over the horizon. Warm start: the previous solution shifted by one. T
 - fast: K Nesterov steps, each a gradient step scaled by a diagonal Gauss-Newton preconditioner and
   projected onto the control box;
 - exact: escape starts (the problem has a spurious "stop" KKT point), safeguarded Nesterov steps and
-  a projected Newton-CG polish. It matches IPOPT in the tail too, at 4-7x the cost (docs/safety.md).
+  a projected Newton-CG polish. It matches IPOPT in the tail too, at ~2x the cost (docs/safety.md).
 """
 
 from __future__ import annotations
@@ -225,8 +225,9 @@ def solve(x0, a_rl, points, warm, p: FilterParams):
     `p.solver`:
     - "fast": K projected Nesterov steps from the warm start, preconditioned at the start iterate.
       What every training in docs/ used; converges in the median, not in the tail (docs/safety.md).
-    - "exact": every escape start gets `screen` safeguarded steps, the best `starts` of them the
-      remaining K - screen, the best of those `newton` projected Newton-CG steps. Matches IPOPT.
+    - "exact": the `screened` cheapest escape starts get `screen` safeguarded steps each, the best
+      `starts` of them the remaining K - screen, the best of those `newton` projected Newton-CG steps.
+      Matches IPOPT.
     """
     lo, hi = _bounds(p)
     warm = jnp.clip(warm, lo, hi)
@@ -235,6 +236,9 @@ def solve(x0, a_rl, points, warm, p: FilterParams):
         a = projected_nesterov(lambda y: jax.grad(cost)(y, x0, a_rl, points, p), warm, scale, lo, hi, p.iterations)
     else:
         starts = escape_starts(warm, a_rl, x0, points, p)  # (C, T, 2)
+        if p.screened < starts.shape[0]:  # screening costs ~1.2 us per start-step: keep the cheapest few
+            j_start = jax.vmap(lambda a: cost_value(a, x0, a_rl, points, p))(starts)
+            starts = starts[jax.lax.top_k(-j_start, p.screened)[1]]  # (screened, T, 2)
         if p.screen:
             starts = jax.vmap(lambda a: iterate(a, x0, a_rl, points, p, p.screen))(starts)
         j0 = jax.vmap(lambda a: cost_value(a, x0, a_rl, points, p))(starts)  # (C,)

@@ -20,7 +20,8 @@ class FilterParams:
     iterations: int = struct.field(pytree_node=False, default=20)  # K projected-gradient steps
     solver: str = struct.field(pytree_node=False, default="fast")  # fast | exact (nmpc.solve)
     # --- the exact solver only ---
-    screen: int = struct.field(pytree_node=False, default=3)  # steps every escape start gets before ranking
+    screened: int = struct.field(pytree_node=False, default=4)  # escape starts screened: the cheapest as they are
+    screen: int = struct.field(pytree_node=False, default=3)  # steps each screened start gets before ranking
     starts: int = struct.field(pytree_node=False, default=1)  # best starts that get the remaining steps
     newton: int = struct.field(pytree_node=False, default=2)  # projected Newton-CG steps at the end
     cg_iterations: int = struct.field(pytree_node=False, default=5)  # CG iterations per Newton step
@@ -54,7 +55,8 @@ def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParam
     req(p.horizon >= 1, "horizon", "must be at least 1")
     req(p.iterations >= 1, "iterations", "must be at least 1")
     req(p.solver in SOLVERS, "solver", f"must be one of {SOLVERS}, got {p.solver!r}")
-    req(1 <= p.starts <= N_ESCAPE_STARTS, "starts", f"must be in 1..{N_ESCAPE_STARTS} (the escape starts)")
+    req(1 <= p.screened <= N_ESCAPE_STARTS, "screened", f"must be in 1..{N_ESCAPE_STARTS} (the escape starts)")
+    req(1 <= p.starts <= p.screened, "starts", "must be in 1..screened")
     req(p.solver == "fast" or 0 <= p.screen < p.iterations, "screen", "must be in 0..iterations - 1 (solver exact)")
     req(p.max_step > 0, "max_step", "must be positive")
     req(p.newton >= 0, "newton", "must be non-negative")
