@@ -183,3 +183,14 @@ def test_shield_uses_what_the_robot_perceives(state_factory):
     np.testing.assert_array_equal(np.asarray(a), np.asarray(a_rl))
     a, warm, info = filter_actions(P, p, s.pose, obs, a_rl, jnp.zeros((3, 20, 2)))
     assert a.shape == (3, 2) and warm.shape == (3, 20, 2)
+
+
+def test_cheapest_picks_the_smallest_costs_in_order():
+    from jaxform.safety.nmpc import cheapest
+
+    rng = np.random.default_rng(0)
+    for t in range(50):
+        j = rng.integers(0, 4, 13) if t % 2 else rng.normal(size=13)  # ties on odd draws
+        sel = np.asarray(cheapest(jnp.asarray(j, jnp.float32), 4))
+        assert sel.shape == (4, 13) and np.all(sel.sum(1) == 1) and sel.sum(0).max() == 1
+        assert sel.argmax(1).tolist() == np.argsort(j, kind="stable")[:4].tolist()

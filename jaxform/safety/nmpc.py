@@ -219,6 +219,17 @@ def newton_cg(a, x0, a_rl, points, p: FilterParams) -> jax.Array:
     return a
 
 
+def cheapest(j: jax.Array, m: int) -> jax.Array:
+    """(m, C) one-hot rows picking the m smallest of j (C,), ties to the lower index. Built from
+    comparisons rather than top_k and a gather: under a batch-sharded jit on CPU those were partitioned
+    with an all-gather that deadlocked."""
+    c = j.shape[0]
+    i = jnp.arange(c)
+    before = (j[None, :] < j[:, None]) | ((j[None, :] == j[:, None]) & (i[None, :] < i[:, None]))  # (C, C): k before c
+    rank = jnp.sum(before, 1)  # (C,) a permutation of 0..C-1
+    return (rank[None, :] == jnp.arange(m)[:, None]).astype(j.dtype)
+
+
 def solve(x0, a_rl, points, warm, p: FilterParams):
     """Solve one robot's NMPC from `warm` (T, 2). Returns (a (T, 2), cost, residual).
 
@@ -238,7 +249,7 @@ def solve(x0, a_rl, points, warm, p: FilterParams):
         starts = escape_starts(warm, a_rl, x0, points, p)  # (C, T, 2)
         if p.screened < starts.shape[0]:  # screening costs ~1.2 us per start-step: keep the cheapest few
             j_start = jax.vmap(lambda a: cost_value(a, x0, a_rl, points, p))(starts)
-            starts = starts[jax.lax.top_k(-j_start, p.screened)[1]]  # (screened, T, 2)
+            starts = jnp.einsum("mc,ctk->mtk", cheapest(j_start, p.screened), starts)  # (screened, T, 2)
         if p.screen:
             starts = jax.vmap(lambda a: iterate(a, x0, a_rl, points, p, p.screen))(starts)
         j0 = jax.vmap(lambda a: cost_value(a, x0, a_rl, points, p))(starts)  # (C,)
