@@ -256,8 +256,8 @@ def solve(x0, a_rl, points, warm, p: FilterParams):
         if p.starts == 1:
             a = iterate(starts[jnp.argmin(j0)], x0, a_rl, points, p, p.iterations - p.screen)
         else:
-            best = jax.lax.top_k(-j0, p.starts)[1]
-            a = jax.vmap(lambda a: iterate(a, x0, a_rl, points, p, p.iterations - p.screen))(starts[best])
+            best = jnp.einsum("mc,ctk->mtk", cheapest(j0, p.starts), starts)  # (starts, T, 2)
+            a = jax.vmap(lambda a: iterate(a, x0, a_rl, points, p, p.iterations - p.screen))(best)
             a = a[jnp.argmin(jax.vmap(lambda s: cost_value(s, x0, a_rl, points, p))(a))]
         a = newton_cg(a, x0, a_rl, points, p)
     j, g = jax.value_and_grad(cost)(a, x0, a_rl, points, p)
