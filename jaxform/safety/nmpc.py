@@ -225,7 +225,8 @@ def cheapest(j: jax.Array, m: int) -> jax.Array:
     with an all-gather that deadlocked."""
     c = j.shape[0]
     i = jnp.arange(c)
-    before = (j[None, :] < j[:, None]) | ((j[None, :] == j[:, None]) & (i[None, :] < i[:, None]))  # (C, C): k before c
+    # before[c, k]: start k ranks ahead of start c (cheaper, or as cheap with a lower index)
+    before = (j[None, :] < j[:, None]) | ((j[None, :] == j[:, None]) & (i[None, :] < i[:, None]))  # (C, C)
     rank = jnp.sum(before, 1)  # (C,) a permutation of 0..C-1
     return (rank[None, :] == jnp.arange(m)[:, None]).astype(j.dtype)
 
@@ -252,7 +253,7 @@ def solve(x0, a_rl, points, warm, p: FilterParams):
             starts = jnp.einsum("mc,ctk->mtk", cheapest(j_start, p.screened), starts)  # (screened, T, 2)
         if p.screen:
             starts = jax.vmap(lambda a: iterate(a, x0, a_rl, points, p, p.screen))(starts)
-        j0 = jax.vmap(lambda a: cost_value(a, x0, a_rl, points, p))(starts)  # (C,)
+        j0 = jax.vmap(lambda a: cost_value(a, x0, a_rl, points, p))(starts)  # (screened,)
         if p.starts == 1:
             a = iterate(starts[jnp.argmin(j0)], x0, a_rl, points, p, p.iterations - p.screen)
         else:
