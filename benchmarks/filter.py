@@ -73,15 +73,8 @@ def main():
         x1 = np.asarray(jax.vmap(env.unicycle, (0, 0, None))(jnp.asarray(x0), a_cold[:, 0], fp.dt))
         a_jax, j_jax, _ = f(x1, a_rl, pts, jax.vmap(shift)(a_cold))
         ref = IpoptFilter(fp)
-        gaps, agree, t_ipopt = [], [], []
-        for i in range(args.quality):
-            t0 = time.perf_counter()
-            u1, j1, ok1 = ref.solve(x1[i], a_rl[i], pts[i])
-            t_ipopt.append(time.perf_counter() - t0)
-            u2, j2, ok2 = ref.solve(x1[i], a_rl[i], pts[i], warm_u=np.asarray(a_jax[i]))
-            j_best, u_best = (j1, u1) if (ok1 and (j1 <= j2 or not ok2)) else (j2, u2)
-            gaps.append((float(j_jax[i]) - j_best) / max(abs(j_best), 1e-3))
-            agree.append(bool(np.all(np.abs(np.asarray(a_jax[i, 0]) - u_best[0]) <= 0.02 * np.array([0.75, 1.5]))))
+        out = [ref.compare(x1[i], a_rl[i], pts[i], a_jax[i], j_jax[i]) for i in range(args.quality)]
+        gaps, agree, t_ipopt = [c.gap for c in out], [c.agree for c in out], [c.cold_s for c in out]
         quality = {"median_gap": float(np.median(gaps)), "p95_gap": float(np.percentile(gaps, 95)),
                    "first_action_agree": float(np.mean(agree))}
         ipopt_us = 1e6 * float(np.median(t_ipopt))

@@ -82,15 +82,8 @@ def main():
         for name, mask in [("all", live), ("engaged", live & (dmin < 0.5))]:
             idx = np.flatnonzero(mask)
             idx = rng.choice(idx, min(args.sample, idx.size), replace=False)
-            gaps, agree = [], []
-            for i in idx:
-                x, pts, ar = rec["x0"][i], rec["points"][i], rec["a_rl"][i]
-                u1, j1, ok1 = ref.solve(x, ar, pts)
-                u2, j2, ok2 = ref.solve(x, ar, pts, warm_u=rec["a"][i])
-                j_best, u_best = (j1, u1) if (ok1 and (j1 <= j2 or not ok2)) else (j2, u2)
-                gaps.append((float(rec["cost"][i]) - j_best) / max(abs(j_best), 1e-3))
-                agree.append(bool(np.all(np.abs(rec["a"][i, 0] - u_best[0]) <= 0.02 * np.array([0.75, 1.5]))))
-            gaps = np.array(gaps)
+            out = [ref.compare(rec["x0"][i], rec["a_rl"][i], rec["points"][i], rec["a"][i], rec["cost"][i]) for i in idx]
+            gaps, agree = np.array([c.gap for c in out]), [c.agree for c in out]
             r = {"solver": solver, "iterations": int(k), **kw, "horizon": fp.horizon, "set": name,
                  "share_of_problems": float(mask.sum() / live.sum()), "problems": int(idx.size),
                  "median_gap": float(np.median(gaps)), "p95_gap": float(np.percentile(gaps, 95)),

@@ -102,15 +102,9 @@ def test_against_ipopt(solver, n):
     warm = jax.vmap(shift)(a_cold)
     a_jax, j_jax, res = solve_b(x1, a_rl, pts, warm)
     ref = IpoptFilter(p)
-    gaps, agree = [], []
-    for i in range(n):
-        u1, j1, ok1 = ref.solve(x1[i], a_rl[i], pts[i])
-        u2, j2, ok2 = ref.solve(x1[i], a_rl[i], pts[i], warm_u=np.asarray(a_jax[i]))
-        assert ok1 or ok2
-        j_best, u_best = (j1, u1) if (ok1 and (j1 <= j2 or not ok2)) else (j2, u2)
-        gaps.append((float(j_jax[i]) - j_best) / max(abs(j_best), 1e-3))
-        agree.append(np.all(np.abs(np.asarray(a_jax[i, 0]) - u_best[0]) <= 0.02 * np.array([0.75, 1.5])))
-    gaps = np.array(gaps)
+    out = [ref.compare(x1[i], a_rl[i], pts[i], a_jax[i], j_jax[i]) for i in range(n)]
+    assert all(c.ok for c in out)
+    gaps, agree = np.array([c.gap for c in out]), [c.agree for c in out]
     assert np.median(gaps) <= 1e-4
     assert np.mean(agree) >= 0.9
     if solver == "exact":

@@ -6,10 +6,20 @@ The state box is a hard constraint here, the JAX filter's exterior penalty appro
 
 from __future__ import annotations
 
+import time
+from typing import NamedTuple
+
 import casadi as ca
 import numpy as np
 
 from .params import FilterParams
+
+
+class Comparison(NamedTuple):
+    gap: float  # (J_jax - J_best) / max(|J_best|, 1e-3), J_best the better of the two IPOPT starts
+    agree: bool  # the first actions agree within 2% of each control's range
+    ok: bool  # at least one IPOPT start converged
+    cold_s: float  # seconds of the cold IPOPT solve
 
 
 class IpoptFilter:
@@ -63,3 +73,15 @@ class IpoptFilter:
         except RuntimeError:
             dbg = o.debug
             return np.asarray(dbg.value(self.u)).T.reshape(t, 2), float(dbg.value(self.j)), False
+
+    def compare(self, x0, a_rl, points, a, j) -> Comparison:
+        """A JAX solution (controls a (T, 2), cost j) against the better of a cold IPOPT start and one
+        from a: the problem has local minima, so either may find the better one."""
+        t0 = time.perf_counter()
+        u1, j1, ok1 = self.solve(x0, a_rl, points)
+        cold_s = time.perf_counter() - t0
+        u2, j2, ok2 = self.solve(x0, a_rl, points, warm_u=np.asarray(a))
+        j_best, u_best = (j1, u1) if (ok1 and (j1 <= j2 or not ok2)) else (j2, u2)
+        span = np.array([self.p.v_max - self.p.v_min, 2.0 * self.p.w_max])
+        agree = bool(np.all(np.abs(np.asarray(a)[0] - u_best[0]) <= 0.02 * span))
+        return Comparison((float(j) - j_best) / max(abs(j_best), 1e-3), agree, ok1 or ok2, cold_s)
