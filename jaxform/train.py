@@ -233,14 +233,14 @@ def restore_learner(path: str, sections):
     and restoring the whole state for its learner ran a 24 GB machine out of memory."""
     import orbax.checkpoint as ocp
 
-    like = jax.eval_shape(lambda: init_seeds(sections)).learner
-    paths, treedef = jax.tree_util.tree_flatten_with_path(like)
-    keys = [".learner" + jax.tree_util.keystr(k) for k, _ in paths]
-    abstract = {k: ocp.utils.to_shape_dtype_struct(v) for k, (_, v) in zip(keys, paths) if np.prod(v.shape) > 0}
+    like = jax.eval_shape(lambda: init_seeds(sections))
+    abstract = {k: v for k, v in _flat(like).items() if k.startswith(".learner")}  # _flat's keys, as saved
     with ocp.PyTreeCheckpointer() as ck:
         saved = ck.restore(path, args=ocp.args.PyTreeRestore(
             item=abstract, restore_args=ocp.checkpoint_utils.construct_restore_args(abstract), partial_restore=True))
-    return jax.tree_util.tree_unflatten(treedef, [jnp.asarray(saved[k]) if k in abstract else jnp.zeros(v.shape, v.dtype)
+    paths, treedef = jax.tree_util.tree_flatten_with_path(like.learner)
+    keys = [".learner" + jax.tree_util.keystr(k) for k, _ in paths]
+    return jax.tree_util.tree_unflatten(treedef, [jnp.asarray(saved[k]) if k in saved else jnp.zeros(v.shape, v.dtype)
                                                   for k, (_, v) in zip(keys, paths)])
 
 
