@@ -26,6 +26,23 @@ def machine() -> dict:
             "devices": [str(d) for d in jax.devices()]}
 
 
+def filter_variant(spec: str, base=None):
+    """FilterParams for SOLVER:K[:KEY=VALUE...] (e.g. exact:6:screened=2), each value cast to its
+    field's type, over `base` (default FilterParams())."""
+    from jaxform.safety import FilterParams
+    from jaxform.safety.params import check_filter_params
+
+    base = FilterParams() if base is None else base
+    solver, k, *extra = spec.split(":")
+    kw = {}
+    for e in extra:
+        key, _, v = e.partition("=")
+        if not hasattr(base, key):
+            raise SystemExit(f"{spec}: filter has no key {key!r}")
+        kw[key] = type(getattr(base, key))(v)
+    return check_filter_params(base.replace(solver=solver, iterations=int(k), **kw))
+
+
 def write_results(name: str, records: list, extra: dict | None = None) -> str:
     out_dir = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
     os.makedirs(out_dir, exist_ok=True)

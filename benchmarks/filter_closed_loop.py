@@ -20,7 +20,7 @@ import sys
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from common import setup_host_devices, write_results  # noqa: E402
+from common import filter_variant, setup_host_devices, write_results  # noqa: E402
 
 
 def main():
@@ -49,9 +49,9 @@ def main():
     p = sections["env"]
     records = []
     for spec in args.solvers:
+        fp = filter_variant(spec, sections["filter"].replace(mode="paper"))
         solver, k, *extra = spec.split(":")
-        kw = {key: float(v) for key, v in (e.split("=") for e in extra)}
-        fp = sections["filter"].replace(mode="paper", solver=solver, iterations=int(k), **kw)
+        kw = {key: getattr(fp, key) for key in (e.split("=")[0] for e in extra)}
 
         def episode(key):
             k0, k1 = jax.random.split(key)

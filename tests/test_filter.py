@@ -109,6 +109,9 @@ def test_against_ipopt(solver, n):
     assert np.mean(agree) >= 0.9
     if solver == "exact":
         assert np.percentile(gaps, 95) <= 1e-2
+    # A cold solve kept from an earlier call (benchmarks/filter_variants.py) gives the same comparison.
+    kept = ref.solve(x1[0], a_rl[0], pts[0]) + (0.0,)
+    assert ref.compare(x1[0], a_rl[0], pts[0], a_jax[0], j_jax[0], cold=kept)[:3] == out[0][:3]
 
 
 def test_exact_solver_escapes_the_stop_point():

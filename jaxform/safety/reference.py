@@ -74,12 +74,14 @@ class IpoptFilter:
             dbg = o.debug
             return np.asarray(dbg.value(self.u)).T.reshape(t, 2), float(dbg.value(self.j)), False
 
-    def compare(self, x0, a_rl, points, a, j) -> Comparison:
+    def compare(self, x0, a_rl, points, a, j, cold=None) -> Comparison:
         """A JAX solution (controls a (T, 2), cost j) against the better of a cold IPOPT start and one
-        from a: the problem has local minima, so either may find the better one."""
-        t0 = time.perf_counter()
-        u1, j1, ok1 = self.solve(x0, a_rl, points)
-        cold_s = time.perf_counter() - t0
+        from a: the problem has local minima, so either may find the better one. `cold`: a cold
+        solve's (u, j, ok, seconds) kept from an earlier call on the same problem."""
+        if cold is None:
+            t0 = time.perf_counter()
+            cold = self.solve(x0, a_rl, points) + (time.perf_counter() - t0,)
+        u1, j1, ok1, cold_s = cold
         u2, j2, ok2 = self.solve(x0, a_rl, points, warm_u=np.asarray(a))
         j_best, u_best = (j1, u1) if (ok1 and (j1 <= j2 or not ok2)) else (j2, u2)
         span = np.array([self.p.v_max - self.p.v_min, 2.0 * self.p.w_max])
