@@ -75,7 +75,10 @@ def cases(protocol: str, base: env.EnvParams, episodes: Optional[int] = None, st
         return [Case(f"{n} robots", single.replace(n_robots=n), episodes or 100, steps) for n in range(3, 9)]
     if protocol == "spath":
         per_target = 200
-        path = single.replace(mode="path", path_len=6, target_steps=per_target, max_steps=6 * per_target + 1)
+        # The paper's S-path test: a target not reached within 200 steps counts as a timeout and the
+        # next one is given, so a stuck robot does not end the path (stuck_ends=False).
+        path = single.replace(mode="path", path_len=6, target_steps=per_target, max_steps=6 * per_target + 1,
+                              stuck_ends=False)
         return [Case("S-path", path, episodes or N_PATH_TESTS, 6 * per_target + 1, path_tests=True)]
     raise ValueError(f"--protocol: must be one of {PROTOCOLS}, got {protocol!r}")
 
@@ -95,14 +98,15 @@ def run_episodes(key, act: Callable, p: env.EnvParams, fp, episodes: int, steps:
             a, warm, finfo = filter_actions(fp, pp, s.pose, obs, a_rl, warm)
             obs, s, reward, term, trunc, info = env.step(kk, s, a, pp, a_rl)
             done = term | trunc
-            reached = info["goal_reached"] if pp.mode == "single" else term & ~info["collision"] & ~info["stuck"]
+            stuck_end = info["stuck"] & pp.stuck_ends
+            reached = info["goal_reached"] if pp.mode == "single" else term & ~info["collision"] & ~stuck_end
             this = jnp.select([info["collision"], reached, done], [COLLISION, SUCCESS, TIMEOUT], 0)
             end = active & done
             new = {"outcome": jnp.where(end, this, rec["outcome"]),
                    "length": rec["length"] + active,
                    "goals": jnp.where(end, info["goals"], rec["goals"]),
                    "target_timeouts": jnp.where(end, info["path_timeouts"], rec["target_timeouts"]),
-                   "stuck": rec["stuck"] | (end & info["stuck"]),
+                   "stuck": rec["stuck"] | (active & info["stuck"]),  # at some point, ended by it or not
                    "formation_error": rec["formation_error"] + active * info["formation_error"],
                    "interventions": rec["interventions"] + active * jnp.mean(finfo["changed"]),
                    "return": rec["return"] + active * jnp.mean(reward),

@@ -130,6 +130,13 @@ def test_stuck_terminates_after_30_steps(state_factory):
         _, s, reward, term, _, info = step(jax.random.PRNGKey(t), s, jnp.zeros((3, 2)), P3)
         assert bool(term) == (t == 29)
     assert bool(info["stuck"]) and float(reward[0]) == -14000.0
+    # With stuck_ends off (the S-path test) the same robots are reported stuck, unpunished, and go on.
+    p = P3.replace(stuck_ends=False)
+    s = state_factory(p, tri(1.0))
+    for t in range(31):
+        _, s, reward, term, _, info = step(jax.random.PRNGKey(t), s, jnp.zeros((3, 2)), p)
+        assert not bool(term) and bool(info["stuck"]) == (t >= 29)
+    assert float(jnp.min(reward)) > -100.0
 
 
 def test_goal_modes(state_factory):

@@ -118,6 +118,14 @@ def test_spath_counts_target_timeouts_and_goals():
     np.testing.assert_array_equal(np.asarray(rec["length"])[never], case.params.path_len * case.params.target_steps)
     assert row["goals_reached"] == pytest.approx(goals.sum() / (4 * case.params.path_len))
     assert row["target_timeouts"] == timeouts.sum()
+    # Standing still is stuck after 30 steps, but an S-path goes on (the paper's test): every target
+    # times out after its 200 steps and the path ends complete, with no goals.
+    rec, row = run(case, stop(P))
+    np.testing.assert_array_equal(np.asarray(rec["target_timeouts"]), case.params.path_len)
+    np.testing.assert_array_equal(np.asarray(rec["goals"]), 0)
+    np.testing.assert_array_equal(np.asarray(rec["length"]), case.params.path_len * case.params.target_steps)
+    np.testing.assert_array_equal(np.asarray(rec["outcome"]), evaluate.SUCCESS)
+    assert row["stuck"] == 1.0 and row["goals_reached"] == 0.0
     # The formation translating along the path reaches targets; every test is a different path/start.
     case = evaluate.Case(case.label, case.params, 8, case.steps, True)
     rec, row = run(case, translate(P), FilterParams(mode="certified", iterations=5))

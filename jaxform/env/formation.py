@@ -146,7 +146,7 @@ def _transition(u: Draws, state: EnvState, action: jax.Array, params: EnvParams,
     hit = {k: v < p.collision_dist for k, v in clear.items()}  # (N,) each
     collided = hit["wall"] | hit["obstacle"] | hit["robot"]
     stuck = s.stuck >= p.stuck_steps
-    failed = collided | stuck  # (N,)
+    failed = (collided | stuck) if p.stuck_ends else collided  # (N,)
     c = centroid(pose)
     d_ct = safe_norm(c - s.target)
     d_ct_prev = safe_norm(centroid(state.pose) - state.target)  # same target: it respawns below

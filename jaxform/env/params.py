@@ -48,6 +48,9 @@ class EnvParams:
     goal_radius: float = 0.2
     stuck_dist: float = 0.01
     stuck_steps: int = 30
+    # A stuck robot ends the episode (training, single-goal tests); S-paths go on to the next target
+    # after target_steps instead, as in the paper's S-path test (evaluate.cases).
+    stuck_ends: bool = static(True)
     max_steps: int = 1500
     target_steps: int = 200  # path mode: steps allowed per target
     min_goal_dist: float = 1.0  # new targets at least this far from the centroid
