@@ -64,9 +64,10 @@ for p in goal goal_obstacles spath; do
   ev "$ROOT/maddpg_filter_stage2" --protocol $p --filter paper
   ev dmpc --config configs/paper_stage1.yaml --set train.out="$ROOT" --protocol $p --filter off
 done
-# Our other tables with the certified check (the report prefers it where it exists); GIFs of the
-# five configurations (and, above, of an S-path) come from the same evaluation.
+# Our other tables with the certified check and with the paper's filter (the report shows both); GIFs of
+# the five configurations (and, above, of an S-path) come from the certified evaluation.
 for p in configs configs_obstacles more_obstacles generalisation; do
   ev "$ROOT/ours_stage2" --protocol $p --filter certified --render "$([ "$p" = configs ] && echo 1 || echo 0)"
+  ev "$ROOT/ours_stage2" --protocol $p --filter paper
 done
 python -m jaxform.report --root "$ROOT" --out docs/reproduction.md --notes docs/reproduction_notes.md

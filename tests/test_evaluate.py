@@ -207,6 +207,9 @@ def test_report_on_a_fake_run_directory(tmp_path):
         d.mkdir(parents=True)
         (d / f"goal_{filt}.json").write_text(json.dumps({"protocol": "goal", "filter": filt, "seed": 0, "rows": [row],
                                                          "agent": agent, "wall_s": 3.0}))
+    for filt in ("certified", "paper"):  # our other tables show each filter evaluated, certified first
+        (root / "ours_stage1" / "eval" / f"configs_{filt}.json").write_text(json.dumps(
+            {"protocol": "configs", "filter": filt, "seed": 0, "rows": [row], "agent": "ours_stage1", "wall_s": 1.0}))
     with open(root / "ours_stage1" / "metrics_seed0.csv", "w") as f:
         f.write(",".join(train.COLUMNS) + "\n" + ",".join(["1"] * len(train.COLUMNS)) + "\n")
     notes = tmp_path / "notes.md"
@@ -220,5 +223,9 @@ def test_report_on_a_fake_run_directory(tmp_path):
     assert "| **MASAC** | not run (58%)" in text
     assert ours.endswith("| 1 it, 0 min |") and dmpc.endswith("| - |") and "baselines' budget" not in text
     assert "ours_stage1/eval/goal_paper.json" in text and "hand-written" in text
+    configs = text.split("## Table configs")[1].split("## Table config_obst")[0]
+    assert configs.index("`configs_certified.json`") < configs.index("`configs_paper.json`")
+    assert configs.count("| no obstacles | 50.0% | 25.0% | 25.0% |") == 2
+    assert "## Table gener" in text and text.split("## Table gener")[1].split("##")[0].count("not run") == 1
     assert (tmp_path / "docs" / "figures" / "repro_curves_stage1.png").exists()
     assert report.main(["--root", str(tmp_path / "missing")]) == 2
