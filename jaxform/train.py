@@ -305,10 +305,15 @@ def train(sections, run_dir: str, resume: bool = False, progress: bool = True, l
     return ts
 
 
+# The small default run, found from the package so that `python -m jaxform.train` works from any directory
+# of an editable install (pip install -e .), not only from the repository root.
+DEFAULT_CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs", "smoke.yaml")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m jaxform.train", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--config", default="configs/smoke.yaml")
+    ap.add_argument("--config", default=DEFAULT_CONFIG, help="YAML config (default: the repository's configs/smoke.yaml)")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     ap.add_argument("--resume", metavar="RUN", help="continue the run in this directory")
     args = ap.parse_args(argv)

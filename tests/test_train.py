@@ -207,7 +207,7 @@ def test_policy_load_and_goal_evaluation(runs):
         evaluate.policy_and_sections(run, overrides=["agent.lr=0.1"])
 
 
-def test_bad_train_config_fails_before_compiling(tmp_path):
+def test_bad_train_config_fails_before_compiling(tmp_path, monkeypatch, capsys):
     with pytest.raises(config.ConfigError, match="train.segment: must divide"):
         config.load_dict({"train": {"iterations": 10, "segment": 3}})
     with pytest.raises(config.ConfigError, match="agent.critic"):
@@ -215,6 +215,11 @@ def test_bad_train_config_fails_before_compiling(tmp_path):
     with pytest.raises(config.ConfigError, match="train.envz: unknown key"):
         config.load_dict({"train": {"envz": 3}})
     assert train.main(["--config", str(tmp_path / "missing.yaml")]) == 2
+    # The default config is found from any directory: the bad key, not a missing file, is reported.
+    monkeypatch.chdir(tmp_path)
+    capsys.readouterr()
+    assert train.main(["--set", "train.envz=3"]) == 2
+    assert "train.envz: unknown key" in capsys.readouterr().err
 
 
 def test_yaml_words_like_off_stay_strings(tmp_path):
