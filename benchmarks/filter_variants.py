@@ -96,13 +96,8 @@ def main():
         fp = filter_variant(args.parts)
         assert fp.solver == "exact", "--parts times the exact solver's stages"
 
-        def ranked(x, a, q, w):  # (screened, T, 2)
-            s = nmpc.escape_starts(w, a, x, q, fp)
-            j = jax.vmap(lambda z: nmpc.cost_value(z, x, a, q, fp))(s)
-            return jnp.einsum("mc,ctk->mtk", nmpc.cheapest(j, fp.screened), s)
-
         stages = {
-            "rank escape starts": ranked,
+            "rank escape starts": lambda x, a, q, w: nmpc.screened_starts(w, a, x, q, fp),
             "screen": lambda x, a, q, w: jax.vmap(lambda z: nmpc.iterate(z, x, a, q, fp, fp.screen))(
                 jnp.broadcast_to(w, (fp.screened,) + w.shape)),
             "remaining steps": lambda x, a, q, w: nmpc.iterate(w, x, a, q, fp, fp.iterations - fp.screen),

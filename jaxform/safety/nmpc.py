@@ -231,6 +231,16 @@ def cheapest(j: jax.Array, m: int) -> jax.Array:
     return (rank[None, :] == jnp.arange(m)[:, None]).astype(j.dtype)
 
 
+def screened_starts(warm, a_rl, x0, points, p: FilterParams) -> jax.Array:
+    """(screened, T, 2): the `p.screened` escape starts that are cheapest as they are, cheapest first.
+    Screening costs ~1.2 us per start-step, so only these few get the screening steps."""
+    starts = escape_starts(warm, a_rl, x0, points, p)  # (C, T, 2)
+    if p.screened >= starts.shape[0]:
+        return starts
+    j = jax.vmap(lambda a: cost_value(a, x0, a_rl, points, p))(starts)
+    return jnp.einsum("mc,ctk->mtk", cheapest(j, p.screened), starts)
+
+
 def solve(x0, a_rl, points, warm, p: FilterParams):
     """Solve one robot's NMPC from `warm` (T, 2). Returns (a (T, 2), cost, residual).
 
@@ -247,10 +257,7 @@ def solve(x0, a_rl, points, warm, p: FilterParams):
         scale = p.step / preconditioner(warm, x0, points, p)
         a = projected_nesterov(lambda y: jax.grad(cost)(y, x0, a_rl, points, p), warm, scale, lo, hi, p.iterations)
     else:
-        starts = escape_starts(warm, a_rl, x0, points, p)  # (C, T, 2)
-        if p.screened < starts.shape[0]:  # screening costs ~1.2 us per start-step: keep the cheapest few
-            j_start = jax.vmap(lambda a: cost_value(a, x0, a_rl, points, p))(starts)
-            starts = jnp.einsum("mc,ctk->mtk", cheapest(j_start, p.screened), starts)  # (screened, T, 2)
+        starts = screened_starts(warm, a_rl, x0, points, p)  # (screened, T, 2)
         if p.screen:
             starts = jax.vmap(lambda a: iterate(a, x0, a_rl, points, p, p.screen))(starts)
         j0 = jax.vmap(lambda a: cost_value(a, x0, a_rl, points, p))(starts)  # (screened,)
