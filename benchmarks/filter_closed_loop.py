@@ -50,8 +50,8 @@ def main():
     records = []
     for spec in args.solvers:
         fp = filter_variant(spec, sections["filter"].replace(mode="paper"))
-        solver, k, *extra = spec.split(":")
-        kw = {key: getattr(fp, key) for key in (e.split("=")[0] for e in extra)}
+        solver, k = fp.solver, fp.iterations
+        kw = {e.split("=")[0]: getattr(fp, e.split("=")[0]) for e in spec.split(":")[2:]}  # the spec's own keys
 
         def episode(key):
             k0, k1 = jax.random.split(key)
