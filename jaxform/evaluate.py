@@ -41,6 +41,7 @@ from .safety.shield import filter_actions
 PROTOCOLS = ("goal", "goal_obstacles", "spath", "configs", "configs_obstacles", "more_obstacles", "generalisation")
 CONTROLLERS = ("dmpc", "heuristic")
 SUCCESS, COLLISION, TIMEOUT = 1, 2, 3
+HIT_KINDS = ("wall", "obstacle", "robot")  # bit i of a record's "hit": what the ending collision touched
 N_PATH_TESTS = 120  # 8 paths x 15 start configurations
 
 
@@ -90,7 +91,7 @@ def run_episodes(key, act: Callable, p: env.EnvParams, fp, episodes: int, steps:
         k0, k1 = jax.random.split(k)
         obs, s = env.reset(k0, pp)
         rec = {"outcome": jnp.int32(0), "length": jnp.int32(0), "goals": jnp.int32(0), "target_timeouts": jnp.int32(0),
-               "stuck": False, "formation_error": 0.0, "interventions": 0.0, "min_clearance": jnp.inf, "return": 0.0}
+               "hit": jnp.int32(0), "stuck": False, "formation_error": 0.0, "interventions": 0.0, "min_clearance": jnp.inf, "return": 0.0}
 
         def body(c, kk):
             obs, s, warm, active, rec = c
@@ -105,6 +106,8 @@ def run_episodes(key, act: Callable, p: env.EnvParams, fp, episodes: int, steps:
             new = {"outcome": jnp.where(end, this, rec["outcome"]),
                    "length": rec["length"] + active,
                    "goals": jnp.where(end, info["goals"], rec["goals"]),
+                   "hit": jnp.where(end, sum(jnp.any(info[f"collision_{k}"]).astype(jnp.int32) << i
+                                             for i, k in enumerate(HIT_KINDS)), rec["hit"]),
                    "target_timeouts": jnp.where(end, info["path_timeouts"], rec["target_timeouts"]),
                    "stuck": rec["stuck"] | (active & info["stuck"]),  # at some point, ended by it or not
                    "formation_error": rec["formation_error"] + active * info["formation_error"],
@@ -130,6 +133,9 @@ def summarise(case: Case, rec: dict) -> dict:
     row = {"case": case.label, "episodes": n, "n_robots": case.params.n_robots,
            "success": float(np.mean(ok)), "collision": float(np.mean(out == COLLISION)),
            "timeout": float(np.mean((out == TIMEOUT) | (out == 0))), "stuck": float(np.mean(r["stuck"])),
+           # What the collisions touched, as fractions of all episodes (one collision can touch two kinds).
+           **{f"collision_{k}": float(np.mean((out == COLLISION) & (r["hit"] >> i & 1 == 1)))
+              for i, k in enumerate(HIT_KINDS)},
            "formation_error_m": float(np.mean(r["formation_error"])),
            "formation_error_std_m": float(np.std(r["formation_error"])),
            "interventions": float(np.mean(r["interventions"])),
@@ -166,7 +172,8 @@ def markdown(result: dict) -> str:
     """A markdown table of the rows, in the paper's units (percent, seconds, metres)."""
     path = result["protocol"] == "spath"
     head = (["case", "goals reached", "time (s)", "collisions", "formation error (m)", "target timeouts"] if path else
-            ["case", "success", "collision", "timeout", "time (s)", "formation error (m)", "min clearance (m)"])
+            ["case", "success", "collision", "timeout", "time (s)", "formation error (m)", "min clearance (m)",
+             "collided with: wall / obstacle / robot"])
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in result["rows"]:
         pct = lambda x: f"{100 * x:.1f}%"  # noqa: E731
@@ -174,7 +181,8 @@ def markdown(result: dict) -> str:
         cells = ([r["case"], pct(r["goals_reached"]), pm(r["time_s"], r["time_std_s"]), f"{r['collisions_per_test']:.2f}",
                   pm(r["formation_error_m"], r["formation_error_std_m"]), str(r["target_timeouts"])] if path else
                  [r["case"], pct(r["success"]), pct(r["collision"]), pct(r["timeout"]), pm(r["time_s"], r["time_std_s"]),
-                  pm(r["formation_error_m"], r["formation_error_std_m"]), f"{r['min_clearance_m']:.3f}"])
+                  pm(r["formation_error_m"], r["formation_error_std_m"]), f"{r['min_clearance_m']:.3f}",
+                  " / ".join(pct(r.get(f"collision_{k}", float("nan"))) for k in HIT_KINDS)])
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

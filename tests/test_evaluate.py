@@ -61,6 +61,8 @@ def single(episodes=8, steps=300, **kw):
 def test_a_policy_that_drives_into_the_wall_collides_every_time():
     rec, row = run(single(), straight(P))
     assert row["collision"] == 1.0 and row["success"] == 0.0 and row["timeout"] == 0.0
+    assert row["collision_obstacle"] == 0.0  # an empty arena
+    assert row["collision_wall"] + row["collision_robot"] >= 1.0
     assert np.all(np.asarray(rec["length"]) < 5.0 / (P.v_max * P.dt) * 1.5)
     assert row["min_clearance_m"] < P.collision_dist
 
@@ -84,7 +86,8 @@ def test_a_policy_that_reaches_the_target_succeeds_and_its_times_are_episode_len
 
 
 def test_records_match_an_unbatched_replay_step_by_step():
-    # An independent count: step one episode in Python and find its first end by hand.
+    # An independent count: step one episode in Python and find its first end by hand. With key 3, two
+    # of the four episodes end at a wall and two at the target.
     case = single(episodes=4, steps=250, start="random")
     act = translate(case.params)
     rec, _ = run(case, act, key=3)
@@ -100,8 +103,10 @@ def test_records_match_an_unbatched_replay_step_by_step():
             if bool(term | trunc):
                 want = (evaluate.COLLISION if bool(info["collision"]) else
                         evaluate.SUCCESS if bool(info["goal_reached"]) else evaluate.TIMEOUT)
+                hit = [bool(np.any(info[f"collision_{k}"])) for k in evaluate.HIT_KINDS]
                 break
         assert int(rec["outcome"][e]) == want
+        assert [bool(int(rec["hit"][e]) >> i & 1) for i in range(3)] == hit
         assert int(rec["length"][e]) == t + 1
         assert float(rec["formation_error"][e]) == pytest.approx(np.mean(form), rel=1e-4)
 
@@ -197,10 +202,12 @@ def test_report_on_a_fake_run_directory(tmp_path):
     case = evaluate.cases("goal", P, 4)[0]
     rec = {"outcome": np.array([1, 1, 2, 3]), "length": np.array([100, 300, 50, 500]), "goals": np.zeros(4, int),
            "target_timeouts": np.zeros(4, int), "stuck": np.array([False, False, False, True]),
+           "hit": np.array([0, 0, 6, 0]),  # the collision touched an obstacle and a robot
            "formation_error": np.array([0.2, 0.4, 1.0, 0.6]), "interventions": np.zeros(4),
            "min_clearance": np.array([0.3, 0.2, 0.1, 0.5]), "return": np.array([1.0, 2.0, -3.0, 4.0])}
     row = evaluate.summarise(case, rec)
     assert row["success"] == 0.5 and row["collision"] == 0.25 and row["timeout"] == 0.25
+    assert (row["collision_wall"], row["collision_obstacle"], row["collision_robot"]) == (0.0, 0.25, 0.25)
     assert row["time_s"] == pytest.approx(20.0) and row["formation_error_m"] == pytest.approx(0.55)
     for agent, filt in (("ours_stage1", "paper"), ("dmpc", "off")):
         d = root / agent / "eval"
