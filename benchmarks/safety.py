@@ -1,6 +1,6 @@
 """Closed-loop safety of the certified check: collisions over >= 10,000 episodes.
 
-    python benchmarks/safety.py [--envs 256] [--steps 300]
+    python benchmarks/safety.py [--envs 192] [--steps 300]
 
 Every scenario x N = 3..8 x proposal kind (random, adversarial = full speed at the nearest
 obstacle, ram = full speed at a neighbour), every robot's proposal through the certified check.
@@ -25,7 +25,7 @@ SCENES = {"stage1": {}, "stage2": dict(n_static_min=3, n_static_max=3), "mixed":
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--envs", type=int, default=128)
+    ap.add_argument("--envs", type=int, default=192)
     ap.add_argument("--steps", type=int, default=300)
     args = ap.parse_args()
     import jax

@@ -44,11 +44,29 @@ def test_bound_is_below_the_exact_clearance():
     assert (b > FP.collision_dist).mean() > 0.3  # and it is not vacuous
 
 
+def test_bound_counts_the_disc_around_each_hit():
+    """By hand, a ring of returns at r: a body disc centre is past the far crossing of the sector's edge
+    with the rho-disc around the hit, r cos(h) + sqrt(rho^2 - r^2 sin^2 h), not merely at r."""
+    rho, h = FP.body_radius, np.pi / 40
+    margins = rho + FP.corner_margin + FP.other_speed * FP.dt
+    for r in (0.2, 0.3, 0.6, 1.2):
+        centre = r * np.cos(h) + np.sqrt(rho**2 - (r * np.sin(h)) ** 2)
+        assert float(clearance_bound(jnp.full((40,), r), 0.0, FP)) == pytest.approx(centre - margins, abs=1e-6)
+    # Far away the sides of the capsule bind instead: rho / sin(h) ~ 1.34 m.
+    assert float(clearance_bound(jnp.full((40,), 3.0), 0.0, FP)) == pytest.approx(rho / np.sin(h) - margins, abs=1e-5)
+    # A robot 0.28 m from every return (its clearance) may now stand; the sides alone gave 0.28 - 0.2235.
+    assert float(clearance_bound(jnp.full((40,), 0.28), 0.0, FP)) >= FP.collision_dist
+
+
 def test_fallbacks_never_move_the_centre():
-    ranges = jnp.full((40,), 0.2).at[7].set(3.5)  # boxed in: no forward motion is certified
+    ranges = jnp.full((40,), 0.2).at[7].set(3.5).at[3].set(0.15)  # boxed in: no forward motion is certified
     a, k = certify(jnp.array([0.75, -0.4]), ranges, FP)
-    assert int(k) == 2 and float(a[0]) == 0.0 and float(a[1]) == pytest.approx(-0.4)  # the policy's turn
-    ranges = jnp.full((40,), 0.43)  # half speed keeps the bound, full speed does not
+    # It turns in place away from the nearest return (ray 3, 27 degrees to the left): to the right, at
+    # escape_gain x the 153-degree error, clipped to w_max.
+    assert int(k) == 2 and float(a[0]) == 0.0 and float(a[1]) == pytest.approx(-FP.w_max)
+    a, k = certify(jnp.array([0.75, 0.4]), ranges.at[3].set(0.2).at[19].set(0.15), FP)  # 9 deg left of behind
+    assert int(k) == 2 and float(a[1]) == pytest.approx(FP.escape_gain * -np.pi / 20)
+    ranges = jnp.full((40,), 0.32)  # half speed keeps the bound, full speed does not
     full, half = (float(clearance_bound(ranges, v, FP)) for v in (0.75, 0.375))
     assert full < FP.collision_dist <= half
     a, k = certify(jnp.array([0.75, 0.2]), ranges, FP)

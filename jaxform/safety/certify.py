@@ -1,12 +1,14 @@
 """The certified check after the NMPC (beyond the paper): a filtered action is sent only if a
 lidar-only lower bound on the next clearance keeps the collision distance; otherwise the first
-certified of a few fallbacks (half speed, then the policy's turn in place, which never moves the centre).
+certified of a few fallbacks (half speed, then a turn in place away from the nearest return, which never
+moves the centre).
 
 The bound, for one robot (proof and assumptions in docs/safety.md):
 - every body is a union of discs of radius rho = body_radius (boxes and walls up to their
   corners, covered by corner_margin), so a body disc never meets a free ray segment [p, hit);
-- a disc centre x in the sector of ray j (half-angle D/2 = pi/R) is then at least
-  b_j = min(r_j, rho / sin(D/2)) from p, or it would lie within rho of ray j's free segment;
+- a disc centre x in the sector of ray j (half-angle D/2 = pi/R) lies outside the rho-capsule around
+  ray j's free segment [p, hit), so it is at least b_j from p: the larger of min(r_j, rho / sin(D/2))
+  (the capsule's sides) and the far crossing of the sector's edge with the rho-disc around the hit;
 - after moving delta = v dt along the heading, |x - p'| >= min over s >= b_j and bearings in the
   sector of sqrt(s^2 - 2 s delta cos(psi) + delta^2);
 - other bodies move at most other_speed * dt during the step.
@@ -27,7 +29,12 @@ def clearance_bound(ranges: jax.Array, v: jax.Array, p: FilterParams) -> jax.Arr
     n_rays = ranges.shape[0]
     half = jnp.pi / n_rays  # half the angle between rays
     reach = p.body_radius / jnp.sin(half)  # a rho-disc closer than this cannot hide between two rays
-    b = jnp.where(ranges <= p.lidar_min, 0.0, jnp.minimum(ranges, reach))  # (R,)
+    # A disc whose centre is within rho of the hit point would have stopped the ray before it: along
+    # the sector's edge (the worst bearing) the centre is past the far crossing of that rho-disc.
+    across = ranges * jnp.sin(half)  # the hit's distance from the sector's edge
+    cap = jnp.where(across < p.body_radius,
+                    ranges * jnp.cos(half) + jnp.sqrt(jnp.maximum(p.body_radius**2 - across**2, 0.0)), 0.0)
+    b = jnp.where(ranges <= p.lidar_min, 0.0, jnp.maximum(jnp.minimum(ranges, reach), cap))  # (R,)
     bearing = jnp.abs(wrap_angle(jnp.arange(n_rays) * (2.0 * half)))
     c = jnp.cos(jnp.clip(bearing - half, 0.0, jnp.pi))  # largest cos(psi) over each ray's sector
     delta = jnp.maximum(v, 0.0) * p.dt
@@ -39,14 +46,18 @@ def clearance_bound(ranges: jax.Array, v: jax.Array, p: FilterParams) -> jax.Arr
 def certify(a: jax.Array, ranges: jax.Array, p: FilterParams):
     """The action to send for one robot: `a` (2,) if certified, else the first certified fallback.
 
-    Fallbacks in order: half speed with the same turn, then the same turn in place (speed 0), which
-    keeps the centre where it is and so is always admissible. Turning as the policy asks, rather than
-    toward the longest ray, lets the policy steer out: a robot facing the longest ray would otherwise
-    stop for good (with that rule 7.4% of 1,000 trials ended stuck, with this one 2.5%;
-    docs/safety.md).
+    Fallbacks in order: half speed with the same turn, then a turn in place (speed 0), which keeps the
+    centre where it is and so is always admissible. The turn is toward the bearing opposite the nearest
+    return, at escape_gain x the heading error (clipped to w_max): once the robot faces away, driving
+    forward moves it off the shell the check keeps around every return, and the policy steers on from
+    there. Turning as the policy asked instead left 13% of 1,000 trials among cylinders stuck, the policy
+    turning left and right in front of the obstacle (docs/safety.md).
     Returns (action (2,), fallback index: 0 = `a`).
     """
-    candidates = jnp.stack([a, a * jnp.array([0.5, 1.0]), a * jnp.array([0.0, 1.0])])  # (3, 2)
+    n_rays = ranges.shape[0]
+    away = jnp.argmin(ranges) * (2.0 * jnp.pi / n_rays) + jnp.pi  # bearing opposite the nearest return
+    turn = jnp.clip(p.escape_gain * wrap_angle(away), -p.w_max, p.w_max)
+    candidates = jnp.stack([a, a * jnp.array([0.5, 1.0]), jnp.stack([jnp.zeros_like(turn), turn])])  # (3, 2)
     ok = jax.vmap(lambda c: clearance_bound(ranges, c[0], p) >= p.collision_dist)(candidates)
     ok = ok.at[2].set(True)
     k = jnp.argmax(ok)

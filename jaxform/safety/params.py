@@ -44,6 +44,7 @@ class FilterParams:
     corner_margin: float = 0.0435  # (sqrt 2 - 1) body_radius: 90-degree corners of boxes and walls
     other_speed: float = 0.75  # bound on the speed of any other body (robots 0.75, obstacles 0.3)
     lidar_min: float = 0.12
+    escape_gain: float = 2.0  # rad/s per rad: the last fallback's turn away from the nearest return
 
 
 def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParams:
@@ -71,4 +72,5 @@ def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParam
     req(p.state_box > 0, "state_box", "must be positive")
     req(p.body_radius > 0, "body_radius", "must be positive")
     req(p.corner_margin >= 0 and p.other_speed >= 0, "corner_margin", "margins must be non-negative")
+    req(p.escape_gain >= 0, "escape_gain", "must be non-negative")
     return p
