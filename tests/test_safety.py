@@ -58,6 +58,30 @@ def test_bound_counts_the_disc_around_each_hit():
     assert float(clearance_bound(jnp.full((40,), 0.28), 0.0, FP)) >= FP.collision_dist
 
 
+def test_bound_holds_for_a_cylinder_between_two_rays():
+    """Worst cases of the disc-around-the-hit term: one cylinder at close range anywhere around the robot,
+    often between two rays, scanned by exact ray-circle intersection in numpy (an independent reference).
+    A cylinder has no corners, so the corner margin is 0 here and nothing hides an error in the term."""
+    fp = FP.replace(corner_margin=0.0)
+    rng = np.random.default_rng(0)
+    k, n_rays = 20000, 40
+    radius = rng.uniform(fp.body_radius, 0.5, k)
+    centre = radius + fp.collision_dist + rng.uniform(0.0, 0.6, k)  # distance to the centre, never colliding
+    bearing = rng.uniform(-np.pi, np.pi, k)
+    c = centre[:, None] * np.stack([np.cos(bearing), np.sin(bearing)], -1)  # (k, 2); the robot at 0, heading +x
+    u = np.stack([np.cos(2 * np.pi * np.arange(n_rays) / n_rays), np.sin(2 * np.pi * np.arange(n_rays) / n_rays)], -1)
+    along = c @ u.T  # (k, R)
+    off2 = centre[:, None] ** 2 - along**2
+    hit = (along > 0) & (off2 < radius[:, None] ** 2)
+    ranges = np.where(hit, along - np.sqrt(np.maximum(radius[:, None] ** 2 - off2, 0.0)), 3.5).astype(np.float32)
+    v = rng.uniform(0.0, fp.v_max, k)
+    bound = np.asarray(jax.jit(jax.vmap(lambda r, vi: clearance_bound(r, vi, fp)))(ranges, v.astype(np.float32)))
+    truth = np.hypot(c[:, 0] - v * fp.dt, c[:, 1]) - radius  # after moving v dt along +x, nothing else moving
+    assert np.all(bound + fp.other_speed * fp.dt <= truth + 1e-5)
+    close = truth < 0.5
+    assert np.median((truth - bound - fp.other_speed * fp.dt)[close]) < 0.06  # and it is tight near bodies
+
+
 def test_fallbacks_never_move_the_centre():
     ranges = jnp.full((40,), 0.2).at[7].set(3.5).at[3].set(0.15)  # boxed in: no forward motion is certified
     a, k = certify(jnp.array([0.75, -0.4]), ranges, FP)
