@@ -28,9 +28,11 @@ SIMS_ROWS = (("Ours", "ours", "paper"), ("Ours, certified filter", "ours", "cert
              ("MASAC", "masac", "off"), ("MADDPG", "maddpg", "off"),
              ("DMPC", "dmpc", "off"), ("Ours without filter", "ours", "off"),
              ("MASAC + filter", "masac_filter", "paper"), ("MADDPG + filter", "maddpg_filter", "paper"),
-             ("Ours, the baselines' budget", "ours_q", "paper"))
-# Rows shown only when their agent was trained (a run at the baselines' budget when "ours" had more).
-OPTIONAL_AGENTS = ("ours_q",)
+             ("Ours, the baselines' budget", "ours_q", "paper"),
+             ("MASAC + filter, our agent's budget", "masac_filter_full", "paper"),
+             ("MADDPG + filter, our agent's budget", "maddpg_filter_full", "paper"))
+# Rows shown only when their agent was trained: our agent at the baselines' budget, baselines at ours.
+OPTIONAL_AGENTS = ("ours_q", "masac_filter_full", "maddpg_filter_full")
 
 # ../shared/spec.md (paper table sims): no obstacles (success, collisions, timeout) %, with obstacles,
 # S-path (goals reached %, time s, collisions, formation error m).

@@ -228,7 +228,7 @@ def test_report_on_a_fake_run_directory(tmp_path):
     dmpc = next(line for line in text.splitlines() if line.startswith("| **DMPC**"))
     assert "50.0% (13.9%)" in dmpc
     assert "| **MASAC** | not run (58%)" in text
-    assert ours.endswith("| 1 it, 0 min |") and dmpc.endswith("| - |") and "baselines' budget" not in text
+    assert ours.endswith("| 1 it, 0 min |") and dmpc.endswith("| - |") and "budget" not in text
     assert "ours_stage1/eval/goal_paper.json" in text and "hand-written" in text
     configs = text.split("## Table configs")[1].split("## Table config_obst")[0]
     assert configs.index("`configs_certified.json`") < configs.index("`configs_paper.json`")
