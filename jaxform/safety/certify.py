@@ -50,7 +50,7 @@ def certify(a: jax.Array, ranges: jax.Array, p: FilterParams):
     centre where it is and so is always admissible. The turn is toward the bearing opposite the nearest
     return, at escape_gain x the heading error (clipped to w_max): once the robot faces away, driving
     forward moves it off the shell the check keeps around every return, and the policy steers on from
-    there. Turning as the policy asked instead left 13% of 1,000 trials among cylinders stuck, the policy
+    there. Turning as the policy asked instead left 14.9% of 1,000 trials among cylinders stuck, the policy
     turning left and right in front of the obstacle (docs/safety.md).
     Returns (action (2,), fallback index: 0 = `a`).
     """
