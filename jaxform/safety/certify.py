@@ -58,7 +58,7 @@ def certify(a: jax.Array, ranges: jax.Array, p: FilterParams):
     away = jnp.argmin(ranges) * (2.0 * jnp.pi / n_rays) + jnp.pi  # bearing opposite the nearest return
     turn = jnp.clip(p.escape_gain * wrap_angle(away), -p.w_max, p.w_max)
     candidates = jnp.stack([a, a * jnp.array([0.5, 1.0]), jnp.stack([jnp.zeros_like(turn), turn])])  # (3, 2)
-    ok = jax.vmap(lambda c: clearance_bound(ranges, c[0], p) >= p.collision_dist)(candidates)
-    ok = ok.at[2].set(True)
-    k = jnp.argmax(ok)
+    # The turn in place needs no bound: it keeps the centre, so it is always admissible.
+    ok = jax.vmap(lambda c: clearance_bound(ranges, c[0], p) >= p.collision_dist)(candidates[:2])
+    k = jnp.argmax(jnp.append(ok, True))
     return candidates[k], k
