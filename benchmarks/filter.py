@@ -1,11 +1,14 @@
 """Safety-filter speed and quality, IPOPT in the same run, and env + filter throughput.
 
     python benchmarks/filter.py [--batches 1 64 1024 4096] [--iterations 10 20 50] [--exact-iterations 6 10]
+                                [--gated-iterations 6]
     python benchmarks/filter.py --env-filter-only --name filter_env   # only the last figure
 
-- for each solver (`filter.solver`: fast at --iterations, exact at --exact-iterations), us per
-  robot-solve at each batch and K (T = 20), cold (zero start) and warm (shifted previous solution);
-  the batch is sharded over the CPU cores.
+- for each solver (`filter.solver`: fast at --iterations, exact at --exact-iterations, gated at
+  --gated-iterations with its default gate), us per robot-solve at each batch and K (T = 20), cold
+  (zero start) and warm (shifted previous solution); the batch is sharded over the CPU cores. The
+  gated solver's time depends on its slots, not on how many robots it engages; its quality here is on
+  the drawn set, where 69% of the robots are engaged and its groups overflow (docs/safety.md).
 - quality against IPOPT on random instances, warm-started: median and p95 relative cost gap
   (against the better of a cold IPOPT start and one from the JAX solution) and the fraction of
   first actions within 2% of the control range; IPOPT's own time per solve.
@@ -13,7 +16,8 @@
 - env + filter robot-steps/s at batch 4096 in stage 2 (random actions, all through the filter), for
   the fast solver at K = 10 (the paper configs) and K = 20 (the default), with per-environment
   auto-reset and with `env.vec.optimistic_step`'s shared resets (1 per 16 environments, docs/env.md),
-  and for the exact solver at K = 10 with shared resets.
+  for the exact solver at K = 10 with shared resets, and for the gated solver at K = 6 with both; the
+  gated rows give the share of robots it engaged and the share left to the fast lane by overflow.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ import sys
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from common import setup_host_devices, write_results  # noqa: E402
+from common import filter_variant, setup_host_devices, write_results  # noqa: E402
 
 
 def instances(n, seed, min_dist=0.2):
@@ -44,6 +48,9 @@ def main():
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 64, 1024, 4096])
     ap.add_argument("--iterations", type=int, nargs="+", default=[10, 20, 50], help="K for the fast solver")
     ap.add_argument("--exact-iterations", type=int, nargs="+", default=[6, 10], help="K for the exact solver")
+    ap.add_argument("--gated-iterations", type=int, nargs="+", default=[6], help="K for the gated solver's exact lane")
+    ap.add_argument("--env-filter", nargs="+", default=["fast:10", "fast:20", "exact:10", "gated:6"],
+                    help="SOLVER:K[:KEY=VALUE...] for the env + filter figure (exact with shared resets only)")
     ap.add_argument("--quality", type=int, default=100, help="instances compared with IPOPT per K")
     ap.add_argument("--devices", type=int, default=os.cpu_count())
     ap.add_argument("--env-filter-only", action="store_true", help="skip the solver and IPOPT figures")
@@ -57,16 +64,17 @@ def main():
 
     from jaxform import env
     from jaxform.env.vec import optimistic_step
-    from jaxform.safety import FilterParams, shift, solve
+    from jaxform.safety import FilterParams, shift, solve, solve_batch
     from jaxform.safety.reference import IpoptFilter
     from jaxform.safety.shield import filter_actions
 
     shard = NamedSharding(Mesh(jax.devices(), ("b",)), PartitionSpec("b"))
     records = []
     runs = [("fast", k) for k in args.iterations] + [("exact", k) for k in args.exact_iterations]
+    runs += [("gated", k) for k in args.gated_iterations]
     for solver, k in ([] if args.env_filter_only else runs):
         fp = FilterParams(iterations=k, solver=solver)
-        f = jax.jit(jax.vmap(lambda x, a, q, w: solve(x, a, q, w, fp)))
+        f = jax.jit(lambda x, a, q, w, fp=fp: solve_batch(x, a, q, w, fp)[:3])  # vmap(solve) but for gated
         # Quality, warm-started: solve cold, apply a_0, shift, solve at the next state.
         x0, pts, a_rl = instances(args.quality, seed=k)
         a_cold, _, _ = f(x0, a_rl, pts, jnp.zeros((args.quality, fp.horizon, 2)))
@@ -85,7 +93,12 @@ def main():
             for warm in (False, True):
                 w = jax.vmap(shift)(f(xb, ab, pb, jnp.zeros((b, fp.horizon, 2)))[0]) if warm else jnp.zeros((b, fp.horizon, 2))
                 inputs = (xb, ab, pb, w)
-                if b % len(jax.devices()) == 0:
+                ndev = len(jax.devices())
+                # The gated solver compacts within groups of gate_group robots: shard only where each
+                # core holds whole groups (a group split across cores needs an all-gather, which can
+                # deadlock XLA's CPU collectives).
+                sharded = b % ndev == 0 and (solver != "gated" or b % (ndev * fp.gate_group) == 0)
+                if sharded:
                     inputs = jax.device_put(inputs, shard)
                 jax.block_until_ready(f(*inputs))
                 reps = max(3, int(4000 / b))
@@ -98,9 +111,10 @@ def main():
                     best = min(best, time.perf_counter() - t0)
                 us = best / reps / b * 1e6
                 records.append({"solver": solver, "batch": b, "horizon": fp.horizon, "iterations": k, "warm": warm,
-                                "us_per_solve": us,
+                                "us_per_solve": us, "sharded": sharded,
                                 "ipopt_us_per_solve": ipopt_us, **quality})
-                print(f"  batch {b:5d} {'warm' if warm else 'cold'}: {us:8.2f} us per robot-solve")
+                print(f"  batch {b:5d} {'warm' if warm else 'cold'}: {us:8.2f} us per robot-solve"
+                      + ("" if sharded else " (one core)"))
 
     # Interventions far from everything: all three points beyond 0.5 m.
     far = None
@@ -126,7 +140,7 @@ def main():
             obs, state, warm = c
             k_a, k_s = jax.random.split(key)
             a_rl = jax.random.uniform(k_a, (b, 3, 2), minval=lo, maxval=hi)
-            a_safe, warm, _ = jax.vmap(lambda s, o, a, w: filter_actions(fp, p, s.pose, o, a, w))(state, obs, a_rl, warm)
+            a_safe, warm, info = filter_actions(fp, p, state.pose, obs, a_rl, warm)  # all b x 3 robots at once
             if optimistic:
                 obs, state, r, term, trunc, _ = optimistic_step(k_s, state, a_safe, p, ratio, a_rl)
             else:
@@ -134,26 +148,29 @@ def main():
                     jax.random.split(k_s, b), state, a_safe, p, a_rl)
             done = term | trunc
             warm = jnp.where(done[:, None, None, None], 0.0, warm)
-            return (obs, state, warm), jnp.sum(r)
+            return (obs, state, warm), (jnp.mean(info["exact"]), jnp.mean(info["overflow"]))
 
         carry = jax.device_put((obs, state, jnp.zeros((b, 3, fp.horizon, 2))), shard)
         run = jax.jit(lambda c, key: jax.lax.scan(body, c, jax.random.split(key, steps)))
-        jax.block_until_ready(run(carry, jax.random.PRNGKey(1)))
+        lanes = jax.block_until_ready(run(carry, jax.random.PRNGKey(1)))[1]
         best = float("inf")
         for r in range(3):
             t0 = time.perf_counter()
             jax.block_until_ready(run(carry, jax.random.PRNGKey(2 + r)))
             best = min(best, time.perf_counter() - t0)
-        return b * steps * 3 / best
+        return b * steps * 3 / best, float(jnp.mean(lanes[0])), float(jnp.mean(lanes[1]))
 
-    for solver, k, optimistic in [("fast", 10, False), ("fast", 10, True), ("fast", 20, False), ("fast", 20, True),
-                                  ("exact", 10, True)]:
-        fp = FilterParams(iterations=k, solver=solver)
-        rs = env_filter(fp, optimistic, 50 if solver == "fast" else 10)
+    cases = [(spec, opt) for spec in args.env_filter for opt in ((True,) if spec.startswith("exact") else (False, True))]
+    for spec, optimistic in cases:
+        fp = filter_variant(spec)
+        solver, k = fp.solver, fp.iterations
+        rs, engaged, overflow = env_filter(fp, optimistic, 50 if solver != "exact" else 10)
         reset = f"optimistic 1/{ratio}" if optimistic else "per-env"
-        print(f"env + filter ({solver} K = {k}, {reset} reset), stage 2, batch {b}: {rs:,.0f} robot-steps/s")
-        records.append({"env_filter_robot_steps_per_s": rs, "solver": solver, "batch": b, "iterations": k,
-                        "horizon": fp.horizon, "reset": reset})
+        lanes = f" (exact lane {engaged:.1%} of robots, overflow {overflow:.2%})" if solver == "gated" else ""
+        print(f"env + filter ({spec}, {reset} reset), stage 2, batch {b}: {rs:,.0f} robot-steps/s{lanes}")
+        records.append({"env_filter_robot_steps_per_s": rs, "variant": spec, "solver": solver, "batch": b, "iterations": k,
+                        "horizon": fp.horizon, "reset": reset,
+                        **({"exact_lane_share": engaged, "overflow_share": overflow} if solver == "gated" else {})})
     write_results(args.name, records, {} if far is None else {"interventions_far": far})
 
 

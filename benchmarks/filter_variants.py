@@ -31,7 +31,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--variants", nargs="+", default=["fast:10", "fast:20", "exact:6", "exact:6:screened=13", "exact:6:screened=3",
                              "exact:6:newton=1", "exact:5", "exact:3:screened=2:screen=2",
-                             "exact:4:screened=2:screen=2:cg_iterations=3"],
+                             "exact:4:screened=2:screen=2:cg_iterations=3", "gated:6", "gated:6:clear_iterations=5",
+                             "gated:6:gate_share=1.0", "gated:6:gate=0.7:gate_share=1.0", "gated:6:gate=0.7:gate_share=0.375"],
                     help="SOLVER:K[:KEY=VALUE...] (filter keys)")
     ap.add_argument("--instances", type=int, default=200, help="problems per seed")
     ap.add_argument("--seeds", type=int, nargs="+", default=[22, 23, 24])
@@ -51,8 +52,8 @@ def main():
     from jaxform.safety import FilterParams, nmpc, shift, solve
     from jaxform.safety.reference import IpoptFilter
 
-    def batched(fp):
-        return jax.jit(jax.vmap(lambda x, a, q, w: solve(x, a, q, w, fp)))
+    def batched(fp):  # the gated solver compacts its exact solves across the batch
+        return jax.jit(lambda x, a, q, w: nmpc.solve_batch(x, a, q, w, fp)[:3])
 
     # The shared problems: (x1, points, a_rl, warm), one step on from the drawn instances.
     base = FilterParams(solver="exact", iterations=6)

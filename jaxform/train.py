@@ -87,8 +87,7 @@ def make_iteration(sections):
         a_rand = jax.random.uniform(k_rand, a_pi.shape, minval=lo, maxval=hi)
         a_rl = jnp.where(ts.buffer.size < tc.warmup, a_rand, a_pi)
         # 2. the safety filter, on what each robot perceives
-        a_safe, warm, finfo = jax.vmap(lambda s, o, a, w: filter_actions(fp, p, s.pose, o, a, w))(
-            ts.env_state, ts.obs, a_rl, ts.warm)
+        a_safe, warm, finfo = filter_actions(fp, p, ts.env_state.pose, ts.obs, a_rl, ts.warm)  # all E x N robots at once
         # 3. step the environments (the reward penalises a_rl's deviation from a_safe)
         obs2, env_state, reward, term, trunc, info = jax.vmap(env.step, (0, 0, 0, None, 0))(
             jax.random.split(k_step, tc.envs), ts.env_state, a_safe, p, a_rl)
@@ -115,7 +114,8 @@ def make_iteration(sections):
                    "formation_error": jnp.sum(f * e.form_err / e.length), "length": jnp.sum(f * e.length),
                    "collisions": jnp.sum(info["collision"].astype(jnp.float32)),
                    "interventions": jnp.sum(f * e.interventions / e.length),
-                   "deviation_penalty": jnp.sum(f * e.deviation / e.length), **losses}
+                   "deviation_penalty": jnp.sum(f * e.deviation / e.length),
+                   "filter_overflow": jnp.mean(finfo["overflow"]), **losses}  # gated solver: engaged, no exact slot
         e = jax.tree.map(lambda x: jnp.where(done, 0.0, x), e)
         warm = jnp.where(done[:, None, None, None], 0.0, warm)
         ts = TrainState(learner, buf, env_state, obs2, warm, e, key, ts.iteration + 1)
@@ -144,7 +144,7 @@ def make_segment(sections, on_progress=None):
 # --- host side: run directory, metrics, checkpoints ------------------------------------------
 
 COLUMNS = ("iteration", "env_steps", "episodes", "return", "goals_per_episode", "formation_error", "collisions",
-           "interventions", "deviation_penalty", "critic_loss", "actor_loss", "alpha", "wall_s")
+           "interventions", "deviation_penalty", "critic_loss", "actor_loss", "alpha", "wall_s", "filter_overflow")
 
 
 def _wall_so_far(run_dir: str, iteration: int) -> float:
@@ -175,7 +175,8 @@ def write_metrics(run_dir, metrics, tc: TrainConfig, start_iter: int, wall: floa
                 it = start_iter + a + log_every
                 w.writerow([it, it * tc.envs, int(ep), per("return"), per("goals"), per("formation_error"),
                             int(m["collisions"][sl, s].sum()), per("interventions"), per("deviation_penalty"),
-                            loss("critic_loss"), loss("actor_loss"), loss("alpha"), round(wall, 2)])
+                            loss("critic_loss"), loss("actor_loss"), loss("alpha"), round(wall, 2),
+                            loss("filter_overflow")])
 
 
 def checkpoint_dir(run_dir: str) -> str:

@@ -191,3 +191,108 @@ def test_cheapest_picks_the_smallest_costs_in_order():
         sel = np.asarray(cheapest(jnp.asarray(j, jnp.float32), 4))
         assert sel.shape == (4, 13) and np.all(sel.sum(1) == 1) and sel.sum(0).max() == 1
         assert sel.argmax(1).tolist() == np.argsort(j, kind="stable")[:4].tolist()
+
+
+def _lanes_reference(fp, x0, a_rl, pts, warm):
+    """Each lane's solution solved alone, robot by robot, and which robots the gate engages."""
+    from jaxform.safety.nmpc import clear_lane, engaged, exact_lane
+
+    each = lambda q: jax.jit(jax.vmap(lambda x, a, z, w: solve(x, a, z, w, q)))  # noqa: E731
+    a_e, j_e, _ = each(exact_lane(fp))(x0, a_rl, pts, warm)
+    a_f, j_f, _ = each(clear_lane(fp))(x0, a_rl, pts, warm)
+    eng = np.asarray(jax.vmap(lambda x, z: engaged(x, z, fp))(x0, pts))
+    return np.asarray(a_e), np.asarray(a_f), eng
+
+
+@pytest.mark.parametrize("m,group,share", [(150, 32, 0.25), (7, 64, 0.25)])
+def test_gated_solver_routes_each_robot_to_its_lane(m, group, share):
+    """Engaged robots (a point within `gate`) get the exact solution, in order, while their group has
+    exact slots; the rest, and the overflow, get the clear lane's fast one. On the hard drawn set, where
+    most robots are engaged, groups of 32 (the last one padded) with 8 slots overflow; 7 robots (one
+    environment) get a slot each and never do."""
+    from jaxform.safety import solve_batch
+
+    x0, pts, a_rl = (jnp.asarray(v, jnp.float32) for v in random_instances(m, seed=7))
+    pts = pts.at[::3].add(2.0)  # a third of the robots are clear of every point
+    warm = jnp.zeros((m, 20, 2))
+    # Small exact-lane settings: this test is about routing (quality is the IPOPT tests'), and they compile fast.
+    fp = FilterParams(solver="gated", iterations=3, screened=2, screen=1, newton=1, cg_iterations=2,
+                      gate_group=group, gate_share=share)
+    a, j, res, lanes = jax.jit(lambda *v: solve_batch(*v, fp))(x0, a_rl, pts, warm)
+    a_e, a_f, eng = _lanes_reference(fp, x0, a_rl, pts, warm)
+    exact, overflow = np.asarray(lanes["exact"]), np.asarray(lanes["overflow"])
+    np.testing.assert_array_equal(exact | overflow, eng)
+    assert not np.any(exact & overflow)
+    # The first C engaged robots of each group, in order, hold its C slots.
+    s = min(group, m)
+    c = min(s, max(8, int(np.ceil(share * s))))
+    for g0 in range(0, m, s):
+        e = np.flatnonzero(eng[g0:g0 + s])
+        np.testing.assert_array_equal(np.flatnonzero(exact[g0:g0 + s]), e[:c])
+    # The exact lane's problems are solved in a different batch layout, so floating point differs and
+    # the barely-weighted later controls (R = 0.001) drift: compare its costs and first actions.
+    a, j = np.asarray(a), np.asarray(j)
+    j_e = np.asarray(jax.vmap(lambda u, x, ar, z: cost(u, x, ar, z, fp))(jnp.asarray(a_e), x0, a_rl, pts))
+    np.testing.assert_allclose(j[exact], j_e[exact], rtol=1e-3)
+    np.testing.assert_allclose(a[exact, 0], a_e[exact, 0], atol=2e-3)
+    np.testing.assert_allclose(a[~exact], a_f[~exact], atol=1e-4)
+    assert np.any(exact) and np.any(~eng) and (np.any(overflow) == (m > 8))
+    assert np.all(np.isfinite(np.asarray(j))) and np.all(np.isfinite(np.asarray(res)))
+
+
+def test_gated_filter_across_environments_matches_one_environment_at_a_time():
+    """filter_actions on (E, N) robots compacts across environments, and gives each robot what the
+    one-environment call gives it when no group overflows."""
+    from jaxform.safety.shield import filter_actions
+
+    p = env.EnvParams(n_robots=3, n_static_max=1)
+    obs, states = jax.vmap(env.reset, (0, None))(jax.random.split(jax.random.PRNGKey(3), 24), p)
+    fp = FilterParams(solver="gated", iterations=3, screened=2, screen=1, newton=1, cg_iterations=2,
+                      gate_group=16, gate_share=1.0, gate=0.9)
+    a_rl = jax.random.uniform(jax.random.PRNGKey(4), (24, 3, 2), minval=jnp.array([0.0, -0.75]), maxval=0.75)
+    warm = jnp.zeros((24, 3, 20, 2))
+    a, w, info = jax.jit(lambda *v: filter_actions(fp, p, *v))(states.pose, obs, a_rl, warm)
+    assert a.shape == (24, 3, 2) and w.shape == (24, 3, 20, 2) and info["exact"].shape == (24, 3)
+    assert 0 < float(np.mean(info["exact"])) < 1 and not np.any(info["overflow"])
+    one = jax.jit(jax.vmap(lambda *v: filter_actions(fp, p, *v)))(states.pose, obs, a_rl, warm)
+    np.testing.assert_allclose(np.asarray(a), np.asarray(one[0]), atol=2e-3)
+    np.testing.assert_array_equal(np.asarray(info["exact"]), np.asarray(one[2]["exact"]))
+
+
+def test_gated_config_errors_name_the_key():
+    with pytest.raises(config.ConfigError, match="filter.gate_share"):
+        config.load_dict({}, ["filter.solver=gated", "filter.gate_share=0"])
+    with pytest.raises(config.ConfigError, match="filter.clear_step"):
+        config.load_dict({}, ["filter.clear_step=1.5"])
+    with pytest.raises(config.ConfigError, match="filter.screen"):
+        config.load_dict({}, ["filter.solver=gated", "filter.iterations=3"])
+    assert config.load_dict({}, ["filter.solver=gated", "filter.iterations=6"])["filter"].solver == "gated"
+
+
+def test_gated_solver_against_ipopt_on_closed_loop_problems():
+    """The gated solver on 300 problems recorded in its own closed loop (`benchmarks/filter_closed_loop.py
+    --save 300`: the stage-2 agent with the paper filter, each warm start its own shifted solution),
+    solved as one batch so that its exact lane is compacted as in training. The drawn instances above
+    engage most robots, which overflows its slots by design; this is the distribution it is built for."""
+    import os
+
+    from jaxform.safety import solve_batch
+    from jaxform.safety.nmpc import engaged
+
+    d = np.load(os.path.join(os.path.dirname(__file__), "data", "closed_loop_problems.npz"))
+    x0, pts, a_rl, warm = (jnp.asarray(d[k]) for k in ("x0", "points", "a_rl", "warm"))
+    assert str(d["solver"]) == "gated:6" and x0.shape == (300, 3) and warm.shape == (300, 20, 2)
+    fp = FilterParams(solver="gated", iterations=6)
+    a, j, _, lanes = jax.jit(lambda *v: solve_batch(*v, fp))(x0, a_rl, pts, warm)
+    eng = np.asarray(jax.vmap(lambda x, z: engaged(x, z, fp))(x0, pts))
+    assert 0 < eng.sum() < 0.2 * eng.size and np.array_equal(np.asarray(lanes["exact"]), eng)  # no overflow
+    ref = IpoptFilter(fp)
+    out = [ref.compare(np.asarray(x0[i]), np.asarray(a_rl[i]), np.asarray(pts[i]), np.asarray(a[i]), float(j[i]))
+           for i in range(300)]
+    gaps = np.array([c.gap for c in out])
+    assert np.median(gaps) <= 1e-4
+    assert np.percentile(gaps, 95) <= 1e-2
+    assert np.mean([c.agree for c in out]) >= 0.9
+    # The few engaged problems (24) are where the filter acts: there the exact lane must hold too (the
+    # clear lane alone scores a median of 5e-3 and 46% above 1e-2 on them).
+    assert np.median(gaps[eng]) <= 1e-4 and np.mean(gaps[eng] > 1e-2) <= 0.1

@@ -321,3 +321,18 @@ def test_training_learns_to_move_the_centroid_to_the_target(tmp_path):
     learned = progress(lambda o, k: act(o))
     random = progress(lambda o, k: jax.random.uniform(k, (p.n_robots, 2), minval=lo, maxval=hi))
     assert learned > 1.0 and learned > random + 1.0, (learned, random)
+
+
+def test_gated_filter_compiles_in_training_and_logs_its_overflow():
+    """The gated solver compacts across the E x N robots inside the vmapped-over-seeds iteration; with
+    8 exact slots for 24 robots some engaged robots overflow, and the share is logged."""
+    s = config.load_dict({"env": {"max_steps": 30},
+                          "filter": {"solver": "gated", "iterations": 4, "screened": 1, "newton": 0, "gate": 20.0,
+                                     "gate_group": 24, "gate_share": 0.25},
+                          "agent": {"batch_size": 8, "actor_hidden": [32, 32], "critic_hidden": 16, "critic_mlp": [32, 32]},
+                          "train": {"envs": 8, "iterations": 4, "segment": 2, "warmup": 8, "buffer_size": 64}})
+    ts = jax.vmap(lambda k: train.init_state(k, s))(jax.random.split(jax.random.PRNGKey(0), 1))
+    ts, m = jax.jit(jax.vmap(train.make_iteration(s)))(ts, None)
+    # A 20 m gate engages every robot: 24 robots, 8 slots (the minimum), so exactly 2/3 of them overflow.
+    assert float(m["filter_overflow"][0]) == pytest.approx(2 / 3)
+    assert np.all(np.isfinite(np.asarray(ts.warm)))

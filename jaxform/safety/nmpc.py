@@ -11,17 +11,22 @@ held fixed over the horizon. Warm start: the previous solution shifted by one. T
 - fast: K Nesterov steps, each a gradient step scaled by a diagonal Gauss-Newton preconditioner and
   projected onto the control box;
 - exact: escape starts (the problem has a spurious "stop" KKT point), safeguarded Nesterov steps and
-  a projected Newton-CG polish. It matches IPOPT in the tail too, at ~2x the cost (docs/safety.md).
+  a projected Newton-CG polish. It matches IPOPT in the tail too, at ~2x the cost (docs/safety.md);
+- gated: the exact solver for the robots with a point within `gate` m, compacted into a fixed share of
+  each group of robots (`solve_batch`), and a few full fast steps for the rest, which are nearly
+  quadratic problems. Exact quality where the filter acts, at a fraction of its cost.
 """
 
 from __future__ import annotations
+
+import math
 
 import chex
 import jax
 import jax.numpy as jnp
 
 from ..env.geometry import dot2, wrap_angle
-from .params import N_ESCAPE_STARTS, FilterParams
+from .params import MIN_GATE_SLOTS, N_ESCAPE_STARTS, FilterParams
 
 
 def rollout(x0: jax.Array, a: jax.Array, dt: float) -> jax.Array:
@@ -251,6 +256,8 @@ def solve(x0, a_rl, points, warm, p: FilterParams):
       `starts` of them the remaining K - screen, the best of those `newton` projected Newton-CG steps.
       Matches IPOPT.
     """
+    if p.solver == "gated":  # one robot: its own exact slot
+        return jax.tree.map(lambda v: v[0], solve_batch(x0[None], a_rl[None], points[None], warm[None], p)[:3])
     lo, hi = _bounds(p)
     warm = jnp.clip(warm, lo, hi)
     if p.solver == "fast":
@@ -274,23 +281,91 @@ def solve(x0, a_rl, points, warm, p: FilterParams):
     return a, j, residual
 
 
+def exact_lane(p: FilterParams) -> FilterParams:
+    """The gated solver's settings for its engaged robots."""
+    return p.replace(solver="exact")
+
+
+def clear_lane(p: FilterParams) -> FilterParams:
+    """The gated solver's settings for its clear robots."""
+    return p.replace(solver="fast", iterations=p.clear_iterations, step=p.clear_step)
+
+
+def engaged(x0: jax.Array, points: jax.Array, p: FilterParams) -> jax.Array:
+    """() bool: some point (P, 2) is within `p.gate` of the robot at x0 (3,)."""
+    gap = points - x0[:2]
+    return jnp.min(jnp.sum(gap * gap, -1)) < p.gate ** 2
+
+
+def gate_slots(m: int, p: FilterParams):
+    """(group size S, exact slots per group C) for a batch of m robots: C = gate_share x S, but at
+    least MIN_GATE_SLOTS, so that one environment of up to 8 robots (evaluation) never overflows."""
+    s = min(p.gate_group, m)
+    return s, min(s, max(MIN_GATE_SLOTS, math.ceil(p.gate_share * s - 1e-9)))
+
+
+def solve_batch(x0, a_rl, points, warm, p: FilterParams):
+    """`solve` for m robots: x0 (m, 3), a_rl (m, 2), points (m, P, 2), warm (m, T, 2) ->
+    (a (m, T, 2), cost (m,), residual (m,), lanes), lanes = {"exact", "overflow"} (m,) bool.
+
+    fast and exact: `solve` vmapped. gated: every robot gets the clear lane's fast solve; within each
+    group of S robots the engaged ones, in order, take the C exact slots, and their exact solution
+    replaces the fast one. An engaged robot past the C-th keeps its fast solution and is flagged
+    "overflow". Robots are moved in and out of the slots by one-hot contractions rather than gathers
+    and scatters: they stay batch-parallel under a sharded jit (cf. `cheapest`).
+    """
+    m = x0.shape[0]
+    if p.solver != "gated":
+        a, j, res = jax.vmap(lambda x, ar, q, w: solve(x, ar, q, w, p))(x0, a_rl, points, warm)
+        none = jnp.zeros((m,), bool)
+        return a, j, res, {"exact": none | (p.solver == "exact"), "overflow": none}
+    fast = jax.vmap(lambda x, ar, q, w: solve(x, ar, q, w, clear_lane(p)))(x0, a_rl, points, warm)
+    eng = jax.vmap(lambda x, q: engaged(x, q, p))(x0, points)  # (m,)
+    s, c = gate_slots(m, p)
+    g = -(-m // s)
+    pad = lambda v: jnp.concatenate([v, jnp.repeat(v[-1:], g * s - m, 0)]).reshape((g, s) + v.shape[1:])  # noqa: E731
+    eng_g = pad(eng) & (jnp.arange(g * s) < m).reshape(g, s)  # (G, S) padding never engaged
+    rank = jnp.cumsum(eng_g, 1) - 1  # (G, S) the engaged robot's slot
+    sel = (eng_g[:, None, :] & (rank[:, None, :] == jnp.arange(c)[None, :, None])).astype(x0.dtype)  # (G, C, S)
+    into = lambda v: jnp.einsum("gcs,gs...->gc...", sel, pad(v))  # noqa: E731  (G, C, ...)
+    filled = jnp.sum(sel, -1) > 0  # (G, C)
+    lane = exact_lane(p)
+    out = jax.vmap(jax.vmap(lambda x, ar, q, w: solve(x, ar, q, w, lane)))(into(x0), into(a_rl), into(points), into(warm))
+    # Empty slots solved a dummy problem; zero them so no NaN there can reach the contraction back.
+    out = jax.tree.map(lambda v: jnp.where(filled.reshape(filled.shape + (1,) * (v.ndim - 2)), v, 0.0), out)
+    back = lambda v: jnp.einsum("gcs,gc...->gs...", sel, v).reshape((g * s,) + v.shape[2:])[:m]  # noqa: E731
+    taken = back(filled.astype(x0.dtype)) > 0  # (m,) engaged and given a slot
+    mix = lambda e, f: jnp.where(taken.reshape((m,) + (1,) * (f.ndim - 1)), back(e), f)  # noqa: E731
+    a, j, res = (mix(e, f) for e, f in zip(out, fast))
+    return a, j, res, {"exact": taken, "overflow": eng & ~taken}
+
+
 def shift(a: jax.Array) -> jax.Array:
     """Warm start for the next step: drop the applied control, repeat the last one."""
     return jnp.concatenate([a[1:], a[-1:]], 0)
+
+
+def nmpc_filter_batch(p: FilterParams, robot_state, neighbours, obstacle_point, a_rl, warm):
+    """The safety filter for m robots: robot_state (m, 3), neighbours (m, 2, 2), obstacle_point (m, 2),
+    a_rl (m, 2), warm (m, T, 2) -> (a_safe (m, 2), warm (m, T, 2), info of (m, ...) arrays)."""
+    m = robot_state.shape[0]
+    chex.assert_shape(robot_state, (m, 3))
+    chex.assert_shape(neighbours, (m, 2, 2))
+    chex.assert_shape(obstacle_point, (m, 2))
+    chex.assert_shape(a_rl, (m, 2))
+    chex.assert_shape(warm, (m, p.horizon, 2))
+    points = jnp.concatenate([neighbours, obstacle_point[:, None]], 1)  # (m, 3, 2)
+    a, j, residual, lanes = solve_batch(robot_state, a_rl, points, warm, p)
+    a_safe = a[:, 0]
+    delta = jnp.abs(a_safe - a_rl)
+    info = {"changed": jnp.max(delta, -1) > p.changed_tol, "delta": delta, "cost": j, "residual": residual,
+            "horizon": jax.vmap(lambda x, u: rollout(x, u, p.dt))(robot_state, a)[:, :, :2], **lanes}
+    return a_safe, jax.vmap(shift)(a), info
 
 
 def nmpc_filter(p: FilterParams, robot_state, neighbours, obstacle_point, a_rl, warm):
     """One robot's safety filter. robot_state (3,), neighbours (2, 2), obstacle_point (2,), a_rl (2,),
     warm (T, 2) -> (a_safe (2,), warm (T, 2), info)."""
     chex.assert_shape(robot_state, (3,))
-    chex.assert_shape(neighbours, (2, 2))
-    chex.assert_shape(obstacle_point, (2,))
-    chex.assert_shape(a_rl, (2,))
-    chex.assert_shape(warm, (p.horizon, 2))
-    points = jnp.concatenate([neighbours, obstacle_point[None]], 0)
-    a, j, residual = solve(robot_state, a_rl, points, warm, p)
-    a_safe = a[0]
-    delta = jnp.abs(a_safe - a_rl)
-    info = {"changed": jnp.max(delta) > p.changed_tol, "delta": delta, "cost": j, "residual": residual,
-            "horizon": rollout(robot_state, a, p.dt)[:, :2]}
-    return a_safe, shift(a), info
+    one = nmpc_filter_batch(p, robot_state[None], neighbours[None], obstacle_point[None], a_rl[None], warm[None])
+    return jax.tree.map(lambda v: v[0], one)

@@ -9,8 +9,9 @@ from flax import struct
 from ..env.params import ParamsError
 
 N_ESCAPE_STARTS = 13  # nmpc.escape_starts' C
+MIN_GATE_SLOTS = 8  # the gated solver's exact slots per group, at least (nmpc.gate_slots)
 MODES = ("paper", "certified", "off")
-SOLVERS = ("fast", "exact")
+SOLVERS = ("fast", "exact", "gated")
 
 
 @struct.dataclass
@@ -18,13 +19,19 @@ class FilterParams:
     mode: str = struct.field(pytree_node=False, default="paper")  # paper | certified | off
     horizon: int = struct.field(pytree_node=False, default=20)  # T steps
     iterations: int = struct.field(pytree_node=False, default=20)  # K projected-gradient steps
-    solver: str = struct.field(pytree_node=False, default="fast")  # fast | exact (nmpc.solve)
-    # --- the exact solver only ---
+    solver: str = struct.field(pytree_node=False, default="fast")  # fast | exact | gated (nmpc.solve_batch)
+    # --- the exact solver (and gated's exact lane) only ---
     screened: int = struct.field(pytree_node=False, default=4)  # escape starts screened: the cheapest as they are
     screen: int = struct.field(pytree_node=False, default=3)  # steps each screened start gets before ranking
     starts: int = struct.field(pytree_node=False, default=1)  # best starts that get the remaining steps
     newton: int = struct.field(pytree_node=False, default=2)  # projected Newton-CG steps at the end
     cg_iterations: int = struct.field(pytree_node=False, default=5)  # CG iterations per Newton step
+    # --- the gated solver only: exact where a point is within `gate`, fast (clear_*) elsewhere ---
+    gate: float = 0.5  # m: a neighbour or the obstacle point this close routes the robot to the exact lane
+    clear_iterations: int = struct.field(pytree_node=False, default=4)  # fast steps for the clear robots
+    clear_step: float = 1.0  # their step size: far from every point the cost is nearly the R terms' quadratic
+    gate_group: int = struct.field(pytree_node=False, default=256)  # robots compacted together (static shapes)
+    gate_share: float = struct.field(pytree_node=False, default=0.125)  # exact slots per group, as a share of it
     max_step: float = 0.1  # per-step trust region on each control
     dt: float = 0.1
     r0: Tuple[float, float] = struct.field(pytree_node=False, default=(10.0, 10.0))  # deviation from a_RL
@@ -58,7 +65,12 @@ def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParam
     req(p.solver in SOLVERS, "solver", f"must be one of {SOLVERS}, got {p.solver!r}")
     req(1 <= p.screened <= N_ESCAPE_STARTS, "screened", f"must be in 1..{N_ESCAPE_STARTS} (the escape starts)")
     req(1 <= p.starts <= p.screened, "starts", "must be in 1..screened")
-    req(p.solver == "fast" or 0 <= p.screen < p.iterations, "screen", "must be in 0..iterations - 1 (solver exact)")
+    req(p.solver == "fast" or 0 <= p.screen < p.iterations, "screen", "must be in 0..iterations - 1 (solvers exact, gated)")
+    req(p.gate >= 0, "gate", "must be non-negative")
+    req(p.clear_iterations >= 1, "clear_iterations", "must be at least 1")
+    req(0 < p.clear_step <= 1.0, "clear_step", "must be in (0, 1]")
+    req(p.gate_group >= 1, "gate_group", "must be at least 1")
+    req(0 < p.gate_share <= 1.0, "gate_share", "must be in (0, 1]")
     req(p.max_step > 0, "max_step", "must be positive")
     req(p.newton >= 0, "newton", "must be non-negative")
     req(p.cg_iterations >= 1, "cg_iterations", "must be at least 1")

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 from ..env.observation import column
 from ..env.params import EnvParams
 from .certify import certify
-from .nmpc import nmpc_filter
+from .nmpc import nmpc_filter_batch
 from .params import FilterParams
 
 
@@ -29,15 +29,26 @@ def perceived_points(obs: jax.Array, pose: jax.Array, p: EnvParams):
 
 
 def filter_actions(fp: FilterParams, p: EnvParams, pose, obs, a_rl, warm):
-    """Per-robot filter for one environment: pose (N, 3), obs (N, D), a_rl (N, 2), warm (N, T, 2)."""
+    """The filter for a batch of environments: pose (*B, N, 3), obs (*B, N, D), a_rl (*B, N, 2),
+    warm (*B, N, T, 2), with any leading batch dims B (none for one environment). All B x N robots
+    are solved as one batch, so the gated solver can compact its exact solves across environments."""
+    lead = pose.shape[:-1]  # (*B, N)
+    flat = lambda v: v.reshape((-1,) + v.shape[len(lead):])  # noqa: E731
+    pose, obs, a_rl, warm = flat(pose), flat(obs), flat(a_rl), flat(warm)
     if fp.mode == "off":
         zero = jnp.zeros(a_rl.shape[:1])
-        return a_rl, warm, {"changed": zero > 0, "delta": jnp.zeros_like(a_rl), "cost": zero, "residual": zero,
-                            "horizon": jnp.broadcast_to(pose[:, None, :2], (pose.shape[0], fp.horizon + 1, 2))}
-    nbrs, obstacle = perceived_points(obs, pose, p)
-    a_safe, warm, info = jax.vmap(lambda x, n, o, a, w: nmpc_filter(fp, x, n, o, a, w))(pose, nbrs, obstacle, a_rl, warm)
-    if fp.mode == "certified":
-        a_safe, fallback = jax.vmap(lambda a, r: certify(a, r, fp))(a_safe, obs[:, : p.n_rays])
-        delta = jnp.abs(a_safe - a_rl)
-        info = {**info, "fallback": fallback, "delta": delta, "changed": jnp.max(delta, -1) > fp.changed_tol}
-    return a_safe, warm, info
+        a_safe, info = a_rl, {"changed": zero > 0, "delta": jnp.zeros_like(a_rl), "cost": zero, "residual": zero,
+                              "horizon": jnp.broadcast_to(pose[:, None, :2], (pose.shape[0], fp.horizon + 1, 2)),
+                              "exact": zero > 0, "overflow": zero > 0}
+    else:
+        # perceived_points works per environment; robots in one env are consecutive rows
+        n = lead[-1]
+        nbrs, obstacle = jax.vmap(lambda o, x: perceived_points(o, x, p))(obs.reshape((-1, n) + obs.shape[1:]),
+                                                                        pose.reshape(-1, n, 3))
+        a_safe, warm, info = nmpc_filter_batch(fp, pose, nbrs.reshape(-1, 2, 2), obstacle.reshape(-1, 2), a_rl, warm)
+        if fp.mode == "certified":
+            a_safe, fallback = jax.vmap(lambda a, r: certify(a, r, fp))(a_safe, obs[:, : p.n_rays])
+            delta = jnp.abs(a_safe - a_rl)
+            info = {**info, "fallback": fallback, "delta": delta, "changed": jnp.max(delta, -1) > fp.changed_tol}
+    unflat = lambda v: v.reshape(lead + v.shape[1:])  # noqa: E731
+    return unflat(a_safe), unflat(warm), jax.tree.map(unflat, info)
