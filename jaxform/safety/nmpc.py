@@ -224,6 +224,12 @@ def newton_cg(a, x0, a_rl, points, p: FilterParams) -> jax.Array:
     return a
 
 
+def pick(spec: str, one_hot: jax.Array, x: jax.Array) -> jax.Array:
+    """Select rows of x by a one-hot contraction, exactly: at full precision, since a GPU's default
+    float32 matmul (TF32) would round the selected values to ~1e-3."""
+    return jnp.einsum(spec, one_hot, x, precision=jax.lax.Precision.HIGHEST)
+
+
 def cheapest(j: jax.Array, m: int) -> jax.Array:
     """(m, C) one-hot rows picking the m smallest of j (C,), ties to the lower index. Built from
     comparisons rather than top_k and a gather: under a batch-sharded jit on CPU those were partitioned
@@ -243,7 +249,7 @@ def screened_starts(warm, a_rl, x0, points, p: FilterParams) -> jax.Array:
     if p.screened >= starts.shape[0]:
         return starts
     j = jax.vmap(lambda a: cost_value(a, x0, a_rl, points, p))(starts)
-    return jnp.einsum("mc,ctk->mtk", cheapest(j, p.screened), starts)
+    return pick("mc,ctk->mtk", cheapest(j, p.screened), starts)
 
 
 def solve(x0, a_rl, points, warm, p: FilterParams):
@@ -271,7 +277,7 @@ def solve(x0, a_rl, points, warm, p: FilterParams):
         if p.starts == 1:
             a = iterate(starts[jnp.argmin(j0)], x0, a_rl, points, p, p.iterations - p.screen)
         else:
-            best = jnp.einsum("mc,ctk->mtk", cheapest(j0, p.starts), starts)  # (starts, T, 2)
+            best = pick("mc,ctk->mtk", cheapest(j0, p.starts), starts)  # (starts, T, 2)
             a = jax.vmap(lambda a: iterate(a, x0, a_rl, points, p, p.iterations - p.screen))(best)
             a = a[jnp.argmin(jax.vmap(lambda s: cost_value(s, x0, a_rl, points, p))(a))]
         a = newton_cg(a, x0, a_rl, points, p)
@@ -327,13 +333,13 @@ def solve_batch(x0, a_rl, points, warm, p: FilterParams):
     eng_g = pad(eng) & (jnp.arange(g * s) < m).reshape(g, s)  # (G, S) padding never engaged
     rank = jnp.cumsum(eng_g, 1) - 1  # (G, S) the engaged robot's slot
     sel = (eng_g[:, None, :] & (rank[:, None, :] == jnp.arange(c)[None, :, None])).astype(x0.dtype)  # (G, C, S)
-    into = lambda v: jnp.einsum("gcs,gs...->gc...", sel, pad(v))  # noqa: E731  (G, C, ...)
+    into = lambda v: pick("gcs,gs...->gc...", sel, pad(v))  # noqa: E731  (G, C, ...)
     filled = jnp.sum(sel, -1) > 0  # (G, C)
     lane = exact_lane(p)
     out = jax.vmap(jax.vmap(lambda x, ar, q, w: solve(x, ar, q, w, lane)))(into(x0), into(a_rl), into(points), into(warm))
     # Empty slots solved a dummy problem; zero them so no NaN there can reach the contraction back.
     out = jax.tree.map(lambda v: jnp.where(filled.reshape(filled.shape + (1,) * (v.ndim - 2)), v, 0.0), out)
-    back = lambda v: jnp.einsum("gcs,gc...->gs...", sel, v).reshape((g * s,) + v.shape[2:])[:m]  # noqa: E731
+    back = lambda v: pick("gcs,gc...->gs...", sel, v).reshape((g * s,) + v.shape[2:])[:m]  # noqa: E731
     taken = back(filled.astype(x0.dtype)) > 0  # (m,) engaged and given a slot
     mix = lambda e, f: jnp.where(taken.reshape((m,) + (1,) * (f.ndim - 1)), back(e), f)  # noqa: E731
     a, j, res = (mix(e, f) for e, f in zip(out, fast))
