@@ -31,9 +31,10 @@ SIMS_ROWS = (("Ours", "ours", "paper"), ("Ours, certified filter", "ours", "cert
              ("Ours, the baselines' budget", "ours_q", "paper"),
              ("MASAC + filter, our agent's budget", "masac_filter_full", "paper"),
              ("MADDPG + filter, our agent's budget", "maddpg_filter_full", "paper"),
+             ("MASAC, our agent's budget", "masac_full", "off"),
              ("MADDPG, our agent's budget", "maddpg_full", "off"))
 # Rows shown only when their agent was trained: our agent at the baselines' budget, baselines at ours.
-OPTIONAL_AGENTS = ("ours_q", "masac_filter_full", "maddpg_filter_full", "maddpg_full")
+OPTIONAL_AGENTS = ("ours_q", "masac_filter_full", "maddpg_filter_full", "masac_full", "maddpg_full")
 
 # ../shared/spec.md (paper table sims): no obstacles (success, collisions, timeout) %, with obstacles,
 # S-path (goals reached %, time s, collisions, formation error m).
