@@ -262,6 +262,28 @@ def test_progress_term_is_the_centroids_progress_by_hand(state_factory):
         env.check_env_params(P3.replace(w_progress=-1.0))
 
 
+def test_formation_progress_term_is_the_deviations_decrease_by_hand(state_factory):
+    p = P3.replace(w_formation_progress=100.0)
+    pose = tri(1.0)
+    pose[1, 0] -= 0.3  # robot 1 sits 0.3 m out; heading +x it drives back towards the triangle
+    s = state_factory(p, pose, target=(3.0, 0.0), d_ref=1.0)
+    a = jnp.array([[0.0, 0.0], [0.5, 0.0], [0.0, 0.0]])
+    _, s2, _, _, _, info = env.step(jax.random.PRNGKey(0), s, a, p)
+
+    def dev(xy):  # (N, 2): |d_ij - d_ref| for each robot's two ring neighbours
+        d = lambda i, j: np.linalg.norm(xy[i] - xy[j])  # noqa: E731
+        return np.array([[abs(d(0, 2) - 1), abs(d(0, 1) - 1)], [abs(d(1, 0) - 1), abs(d(1, 2) - 1)],
+                         [abs(d(2, 1) - 1), abs(d(2, 0) - 1)]])
+
+    gain = dev(pose[:, :2]).sum(1) - dev(np.asarray(s2.pose[:, :2])).sum(1)  # (N,)
+    # Robot 1 drives 0.05 m along its edge to robot 2, and its two edges are the other robots' one each.
+    assert gain[2] == pytest.approx(0.05, rel=1e-3) and gain[1] == pytest.approx(gain[0] + gain[2], rel=1e-4)
+    np.testing.assert_allclose(np.asarray(info["r_formation_progress"]), 100.0 * gain, rtol=1e-4, atol=1e-5)
+    assert float(env.step(jax.random.PRNGKey(0), s, a, P3)[5]["r_formation_progress"][1]) == 0.0
+    with pytest.raises(env.ParamsError, match="env.w_formation_progress"):
+        env.check_env_params(P3.replace(w_formation_progress=-1.0))
+
+
 def test_optimistic_step_shares_resets_among_the_ended_environments():
     from jaxform.env.vec import optimistic_step
 

@@ -229,6 +229,14 @@ def test_report_on_a_fake_run_directory(tmp_path):
     assert "50.0% (13.9%)" in dmpc
     assert "| **MASAC** | not run (58%)" in text
     assert ours.endswith("| 1 it, 0 min |") and dmpc.endswith("| - |") and "budget" not in text
+    assert "formation shaping" not in text  # an optional row appears only once its agent is trained
+    d = root / "ours_fp_stage1" / "eval"
+    d.mkdir(parents=True)
+    (d / "goal_certified.json").write_text(json.dumps({"protocol": "goal", "filter": "certified", "seed": 0,
+                                                       "rows": [row], "agent": "ours_fp_stage1", "wall_s": 3.0}))
+    text2 = open(report.report(str(root), str(tmp_path / "docs2" / "reproduction.md"), str(notes))).read()
+    fp = [line for line in text2.splitlines() if line.startswith("| **Ours, formation shaping")]
+    assert len(fp) == 2 and "50.0% (99.5%)" in fp[1] and "50.0%" not in fp[0]  # the certified row has it
     assert "ours_stage1/eval/goal_paper.json" in text and "hand-written" in text
     configs = text.split("## Table configs")[1].split("## Table config_obst")[0]
     assert configs.index("`configs_certified.json`") < configs.index("`configs_paper.json`")

@@ -21,7 +21,7 @@ from .observation import centroid, neighbours, observe, scan
 from .params import EnvParams
 from .state import EnvState
 
-REWARD_TERMS = ("r_goal", "r_collision", "r_formation", "r_centroid", "r_progress", "r_filter", "r_obstacle")
+REWARD_TERMS = ("r_goal", "r_collision", "r_formation", "r_centroid", "r_progress", "r_formation_progress", "r_filter", "r_obstacle")
 
 
 def _pair_sum(x: jax.Array) -> jax.Array:
@@ -175,10 +175,13 @@ def _transition(u: Draws, state: EnvState, action: jax.Array, params: EnvParams,
     obs, d_obs = observe(s, p, scan(s, p))
     d_nbr = safe_norm(pose[:, None, :2] - pose[neighbours(n), :2])  # (N, 2)
     dev = jnp.abs(d_nbr - s.d_ref)
+    d_nbr_prev = safe_norm(state.pose[:, None, :2] - state.pose[neighbours(n), :2])  # (N, 2)
+    dev_prev = jnp.abs(d_nbr_prev - s.d_ref)  # d_ref is fixed within an episode
     dense = {
         "r_formation": -p.w_formation * _pair_sum(jnp.where(dev > p.formation_tol, dev, 0.0)),
         "r_centroid": -p.w_centroid * jnp.broadcast_to(d_ct, (n,)),
         "r_progress": p.w_progress * jnp.broadcast_to(d_ct_prev - d_ct, (n,)),
+        "r_formation_progress": p.w_formation_progress * _pair_sum(dev_prev - dev),
         "r_filter": -p.w_filter * _pair_sum(jnp.abs(proposed - applied)),
         "r_obstacle": -p.w_obstacle * jnp.maximum(p.obstacle_safe - d_obs, 0.0),
     }

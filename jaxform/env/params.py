@@ -84,6 +84,9 @@ class EnvParams:
     # Progress of the centroid towards the target, w (d_prev - d). Not in the paper (default 0): with
     # r_centroid it is potential-based shaping (Ng et al. 1999), see docs/env.md.
     w_progress: float = 0.0
+    # The same shaping for the formation: w (Σ_nbrs |d_ij − d_ref| before − after). Not in the paper
+    # (default 0); it gives the formation the per-step credit that w_progress gives the centroid.
+    w_formation_progress: float = 0.0
     w_filter: float = 5.0
     w_obstacle: float = 1.0
     obstacle_safe: float = 0.5  # the obstacle term penalises d_obs below this
@@ -161,5 +164,6 @@ def check_env_params(p: EnvParams, prefix: str = "env.") -> EnvParams:
     req(-1 <= p.path_id < 8, "path_id", "must be -1 (random) or 0..7")
     req(-1 <= p.start_id < 15, "start_id", "must be -1 (random) or 0..14")
     req(p.w_progress >= 0, "w_progress", "must be non-negative")
+    req(p.w_formation_progress >= 0, "w_formation_progress", "must be non-negative")
     req(p.reward_scale > 0, "reward_scale", "must be positive")
     return p
