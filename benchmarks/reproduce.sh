@@ -8,8 +8,8 @@
 #
 # Expected run time on the 2-core CPU of docs/ (AMD EPYC, ~40 training iterations/s per seed with the
 # paper's networks, 64 environments): stage 1 = 120k iterations ~ 50 min per seed, stage 2 = 60k ~ 25 min.
-# Six trained agents x 2 stages x 3 seeds ~ 6 x 75 min x 3 ~ 23 h, plus evaluation (~1 h). With
-# SEEDS=1 SCALE=0.25 JOBS=2 about 2 h: measured for docs/reproduction.md, the quarter-budget agents took
+# Seven trained agents x 2 stages x 3 seeds ~ 7 x 75 min x 3 ~ 26 h, plus evaluation (~1 h). With
+# SEEDS=1 SCALE=0.25 JOBS=2 about 2 h (and ~25 min for ours_fp): measured for docs/reproduction.md, the quarter-budget agents took
 # 18 (MADDPG) to 51 (ours) min each with 2-3 trainings sharing the cores, ~1 h 50 min in all.
 # On a GPU the seeds vmap at little extra cost.
 set -euo pipefail
@@ -37,7 +37,8 @@ AGENTS=("ours"
         "masac --set agent.critic=central --set filter.mode=off"
         "masac_filter --set agent.critic=central"
         "maddpg --set agent.algorithm=maddpg --set agent.critic=central --set filter.mode=off"
-        "maddpg_filter --set agent.algorithm=maddpg --set agent.critic=central")
+        "maddpg_filter --set agent.algorithm=maddpg --set agent.critic=central"
+        "ours_fp --set env.w_formation_progress=1000")  # ours with the formation's shaping term (not in the paper)
 JOBS=${JOBS:-1}
 mkdir -p "$ROOT/logs"
 running=0
@@ -58,6 +59,8 @@ for p in goal goal_obstacles spath; do
   ev "$ROOT/ours_stage2" --protocol $p --filter paper
   ev "$ROOT/ours_stage2" --protocol $p --filter certified --render "$([ "$p" = spath ] && echo 1 || echo 0)"
   ev "$ROOT/ours_stage2" --protocol $p --filter off
+  ev "$ROOT/ours_fp_stage2" --protocol $p --filter paper
+  ev "$ROOT/ours_fp_stage2" --protocol $p --filter certified
   ev "$ROOT/masac_stage2" --protocol $p --filter off
   ev "$ROOT/maddpg_stage2" --protocol $p --filter off
   ev "$ROOT/masac_filter_stage2" --protocol $p --filter paper
