@@ -1,11 +1,12 @@
 """Per-seed summary of training runs' metrics (the 3-seed table of docs/reproduction_notes.md).
 
-    python benchmarks/seed_summary.py runs/seeds3/ours_stage1 runs/seeds3/ours_nofilter_stage1 ... [--name seeds3]
+    python benchmarks/seed_summary.py runs/seeds3/ours_stage1 runs/seeds3/ours_nofilter_stage1 ... [--name seeds3] [--rows N]
 
 For each run and seed: the formation error and goals per episode averaged over the last 10% of the
 logged rows, the collisions summed over training and in the first row, and the episodes until the
 smoothed formation error first falls below 1.0 m and 0.5 m (None if never). Mean and (population)
-standard deviation over the seeds are printed and written to benchmarks/results/NAME.json.
+standard deviation over the seeds are printed and written to benchmarks/results/NAME.json. `--rows N`
+reads only each run's first N logged rows, to compare runs of different lengths over the same steps.
 """
 
 from __future__ import annotations
@@ -20,10 +21,12 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from common import write_results  # noqa: E402
 
 
-def summarise(run: str) -> dict:
+def summarise(run: str, rows: int = 0) -> dict:
     from jaxform.plot import read_seeds, smooth
 
     m = read_seeds(run)
+    if rows:
+        m = {k: v[:, :rows] for k, v in m.items()}
     episodes = np.cumsum(m["episodes"], 1)
     seeds = []
     for s in range(m["iteration"].shape[0]):
@@ -41,15 +44,17 @@ def summarise(run: str) -> dict:
                       "episodes": int(episodes[s, -1])})
     stats = {k: (float(np.mean([x[k] for x in seeds])), float(np.std([x[k] for x in seeds])))
              for k in ("formation_error_last10", "goals_per_episode_last10", "collisions", "collisions_first_row")}
-    return {"run": run, "env_steps": float(m["env_steps"][0, -1]), "seeds": seeds, "mean_sd": stats}
+    return {"run": run, "rows": int(m["iteration"].shape[1]), "env_steps": float(m["env_steps"][0, -1]),
+            "seeds": seeds, "mean_sd": stats}
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("runs", nargs="+")
     ap.add_argument("--name", default="seeds3")
+    ap.add_argument("--rows", type=int, default=0, help="only the first N logged rows of each run (0: all)")
     args = ap.parse_args()
-    records = [summarise(r) for r in args.runs]
+    records = [summarise(r, args.rows) for r in args.runs]
     for r in records:
         print(f"{r['run']} ({len(r['seeds'])} seeds, {r['env_steps']:,.0f} env steps per seed)")
         for k, (mu, sd) in r["mean_sd"].items():
