@@ -36,7 +36,7 @@ import numpy as np
 from . import config as cfg_mod
 from . import env
 from .env.params import STARTS
-from .safety.shield import filter_actions
+from .safety.shield import filter_actions, point_velocities
 
 PROTOCOLS = ("goal", "goal_obstacles", "spath", "configs", "configs_obstacles", "more_obstacles", "generalisation")
 CONTROLLERS = ("dmpc", "heuristic")
@@ -96,7 +96,7 @@ def run_episodes(key, act: Callable, p: env.EnvParams, fp, episodes: int, steps:
         def body(c, kk):
             obs, s, warm, active, rec = c
             a_rl = act(obs)
-            a, warm, finfo = filter_actions(fp, pp, s.pose, obs, a_rl, warm)
+            a, warm, finfo = filter_actions(fp, pp, s.pose, obs, a_rl, warm, point_velocities(fp, pp, s, obs))
             obs, s, reward, term, trunc, info = env.step(kk, s, a, pp, a_rl)
             done = term | trunc
             stuck_end = info["stuck"] & pp.stuck_ends
@@ -214,7 +214,7 @@ def replay(key, act, case: Case, fp, i: int):
         def body(c, kk):
             obs, s, warm = c
             a_rl = act(obs)
-            a, warm, finfo = filter_actions(fp, pp, s.pose, obs, a_rl, warm)
+            a, warm, finfo = filter_actions(fp, pp, s.pose, obs, a_rl, warm, point_velocities(fp, pp, s, obs))
             obs2, s2, _, term, trunc, _ = env.step(kk, s, a, pp, a_rl)
             return (obs2, s2, warm), (s2, finfo["horizon"], term | trunc)
 

@@ -29,7 +29,7 @@ from . import buffer as rb
 from . import config as cfg_mod
 from . import env
 from .agents import maddpg, masac
-from .safety.shield import filter_actions
+from .safety.shield import filter_actions, point_velocities
 from .train_config import TrainConfig
 
 
@@ -87,7 +87,8 @@ def make_iteration(sections):
         a_rand = jax.random.uniform(k_rand, a_pi.shape, minval=lo, maxval=hi)
         a_rl = jnp.where(ts.buffer.size < tc.warmup, a_rand, a_pi)
         # 2. the safety filter, on what each robot perceives
-        a_safe, warm, finfo = filter_actions(fp, p, ts.env_state.pose, ts.obs, a_rl, ts.warm)  # all E x N robots at once
+        vel = point_velocities(fp, p, ts.env_state, ts.obs)  # None unless filter.prediction is set
+        a_safe, warm, finfo = filter_actions(fp, p, ts.env_state.pose, ts.obs, a_rl, ts.warm, vel)  # all E x N robots at once
         # 3. step the environments (the reward penalises a_rl's deviation from a_safe)
         obs2, env_state, reward, term, trunc, info = jax.vmap(env.step, (0, 0, 0, None, 0))(
             jax.random.split(k_step, tc.envs), ts.env_state, a_safe, p, a_rl)

@@ -13,6 +13,13 @@ The bound, for one robot (proof and assumptions in docs/safety.md):
   sector of sqrt(s^2 - 2 s delta cos(psi) + delta^2);
 - other bodies move at most other_speed * dt during the step.
 So clearance(p') >= min_j |x - p'| - rho - corner_margin - other_speed dt.
+
+The dodge (with `filter.prediction: oracle`, beyond the paper): the bound keeps a robot that moves
+safe, but a robot held in place can still be driven into by a body that does not yield. Given the
+velocity of the body under the nearest obstacle point, each candidate action is held for dodge_steps
+and scored by its smallest predicted distance to that point moving at constant velocity. When that body
+moves and the chosen action's score falls below collision_dist + dodge_margin, the certified candidate
+with the best score is sent instead. Every candidate sent is still certified (or a turn in place), so the guarantee holds.
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from ..env.geometry import wrap_angle
+from .nmpc import rollout
 from .params import FilterParams
 
 
@@ -43,7 +51,26 @@ def clearance_bound(ranges: jax.Array, v: jax.Array, p: FilterParams) -> jax.Arr
     return jnp.min(d) - p.body_radius - p.corner_margin - p.other_speed * p.dt
 
 
-def certify(a: jax.Array, ranges: jax.Array, p: FilterParams):
+def predicted_gap(pose: jax.Array, actions: jax.Array, point: jax.Array, velocity: jax.Array, p: FilterParams):
+    """(K,) smallest distance over the next dodge_steps between the robot at pose (3,) holding each
+    of actions (K, 2) and point (2,) moving at velocity (2,)."""
+    steps = p.dodge_steps
+    k = jnp.arange(1, steps + 1, dtype=pose.dtype)[:, None] * p.dt  # (S, 1)
+    where = point + k * velocity  # (S, 2)
+    xs = jax.vmap(lambda u: rollout(pose, jnp.broadcast_to(u, (steps, 2)), p.dt)[1:, :2])(actions)  # (K, S, 2)
+    gap = xs - where
+    return jnp.min(jnp.sqrt(jnp.sum(gap * gap, -1) + 1e-12), -1)
+
+
+def dodge_candidates(a: jax.Array, p: FilterParams) -> jax.Array:
+    """(9, 2): the filtered action, then full and half speed straight or turning either way, and turns
+    in place either way."""
+    v, w = p.v_max, p.w_max
+    fixed = jnp.array([[v, 0.0], [v, w], [v, -w], [0.5 * v, w], [0.5 * v, -w], [0.0, w], [0.0, -w], [0.5 * v, 0.0]])
+    return jnp.concatenate([a[None], fixed.astype(a.dtype)], 0)
+
+
+def certify(a: jax.Array, ranges: jax.Array, p: FilterParams, threat=None):
     """The action to send for one robot: `a` (2,) if certified, else the first certified fallback.
 
     Fallbacks in order: half speed with the same turn, then a turn in place (speed 0), which keeps the
@@ -52,7 +79,9 @@ def certify(a: jax.Array, ranges: jax.Array, p: FilterParams):
     forward moves it off the shell the check keeps around every return, and the policy steers on from
     there. Turning as the policy asked instead left 14.9% of 1,000 trials among cylinders stuck, the policy
     turning left and right in front of the obstacle (docs/safety.md).
-    Returns (action (2,), fallback index: 0 = `a`).
+    threat: None, or (pose (3,), point (2,), velocity (2,)) of the nearest obstacle point, for the dodge
+    (module docstring).
+    Returns (action (2,), fallback index: 0 = `a`, 1 half speed, 2 the turn in place, 3 a dodge).
     """
     n_rays = ranges.shape[0]
     away = jnp.argmin(ranges) * (2.0 * jnp.pi / n_rays) + jnp.pi  # bearing opposite the nearest return
@@ -61,4 +90,15 @@ def certify(a: jax.Array, ranges: jax.Array, p: FilterParams):
     # The turn in place needs no bound: it keeps the centre, so it is always admissible.
     ok = jax.vmap(lambda c: clearance_bound(ranges, c[0], p) >= p.collision_dist)(candidates[:2])
     k = jnp.argmax(jnp.append(ok, True))
-    return candidates[k], k
+    if threat is None:
+        return candidates[k], k
+    pose, point, velocity = threat
+    dodges = dodge_candidates(candidates[k], p)  # (9, 2), the chosen one first
+    # A turn in place keeps the centre; everything that moves it must pass the bound (the chosen one has).
+    fine = (dodges[:, 0] <= 0.0) | jax.vmap(lambda c: clearance_bound(ranges, c[0], p) >= p.collision_dist)(dodges)
+    score = jnp.where(fine.at[0].set(True), predicted_gap(pose, dodges, point, velocity, p), -jnp.inf)  # (9,)
+    best = jnp.argmax(score)  # ties keep the chosen action
+    # Only for a body that moves: near a static one the bound alone keeps the robot safe.
+    moving = jnp.sum(velocity * velocity) > 1e-4
+    dodge = moving & (score[0] < p.collision_dist + p.dodge_margin) & (score[best] > score[0])
+    return jnp.where(dodge, dodges[best], candidates[k]), jnp.where(dodge, 3, k)

@@ -1,7 +1,8 @@
 """Closed-loop runs of the certified check against random and adversarial proposals.
 
 Used by the safety test and benchmark: E environments in one scanned program, every robot's
-proposal passed through `certify` (the guarantee does not depend on the NMPC before it).
+proposal passed through `certify` (the guarantee does not depend on the NMPC before it), with the dodge
+when fp.prediction is "oracle".
 """
 
 from __future__ import annotations
@@ -13,11 +14,12 @@ from .. import env
 from ..env.observation import column
 from .certify import certify
 from .params import FilterParams
+from .shield import oracle_velocities, perceived_points
 
 
 def proposals(kind: str, p: env.EnvParams):
     """obs (N, D), key -> (N, 2): 'random' uniform actions, 'adversarial' full speed at the nearest
-    obstacle, 'ram' full speed at the i-1 neighbour."""
+    obstacle, 'ram' full speed at the i-1 neighbour, 'still' standing still (a robot waiting)."""
     lo, hi = env.action_bounds(p)
 
     def steer(obs, col):
@@ -29,6 +31,8 @@ def proposals(kind: str, p: env.EnvParams):
         return lambda obs, key: steer(obs, "a_obs")
     if kind == "ram":
         return lambda obs, key: steer(obs, "a_nbr_prev")
+    if kind == "still":
+        return lambda obs, key: jnp.zeros((p.n_robots, 2))
     raise ValueError(kind)
 
 
@@ -41,7 +45,10 @@ def run(key, p: env.EnvParams, fp: FilterParams, kind: str, n_envs: int, n_steps
     def one(obs, state, key):
         k_a, k_s = jax.random.split(key)
         a = propose(obs, k_a)
-        if certified:
+        if certified and fp.prediction == "oracle":  # with the dodge
+            threat = (state.pose, perceived_points(obs, state.pose, p)[1], oracle_velocities(state, obs, p)[:, 2])
+            a, _ = jax.vmap(lambda ai, r, t: certify(ai, r, fp, t))(a, obs[:, : p.n_rays], threat)
+        elif certified:
             a, _ = jax.vmap(lambda ai, r: certify(ai, r, fp))(a, obs[:, : p.n_rays])
         obs2, state2, _, term, trunc, info = env.step(k_s, state, a, p)
         hit = info["collision_wall"] | info["collision_obstacle"] | info["collision_robot"]

@@ -12,6 +12,7 @@ N_ESCAPE_STARTS = 13  # nmpc.escape_starts' C
 MIN_GATE_SLOTS = 8  # the gated solver's exact slots per group, at least (nmpc.gate_slots)
 MODES = ("paper", "certified", "off")
 SOLVERS = ("fast", "exact", "gated")
+PREDICTIONS = ("none", "oracle")
 
 
 @struct.dataclass
@@ -20,6 +21,10 @@ class FilterParams:
     horizon: int = struct.field(pytree_node=False, default=20)  # T steps
     iterations: int = struct.field(pytree_node=False, default=20)  # K projected-gradient steps
     solver: str = struct.field(pytree_node=False, default="fast")  # fast | exact | gated (nmpc.solve_batch)
+    # none: the neighbours and the obstacle point held fixed over the horizon (the paper); oracle: moved at
+    # constant velocity, with the velocities of the bodies they lie on from the simulator (shield.py)
+    prediction: str = struct.field(pytree_node=False, default="none")
+    nmpc_prediction: bool = struct.field(pytree_node=False, default=True)  # the NMPC moves the points; off: only the dodge uses them
     # --- the exact solver (and gated's exact lane) only ---
     screened: int = struct.field(pytree_node=False, default=4)  # escape starts screened: the cheapest as they are
     screen: int = struct.field(pytree_node=False, default=3)  # steps each screened start gets before ranking
@@ -52,6 +57,9 @@ class FilterParams:
     other_speed: float = 0.75  # bound on the speed of any other body (robots 0.75, obstacles 0.3)
     lidar_min: float = 0.12
     escape_gain: float = 2.0  # rad/s per rad: the last fallback's turn away from the nearest return
+    # --- the dodge (certified with prediction: oracle): step out of the way of a body that moves ---
+    dodge_steps: int = struct.field(pytree_node=False, default=10)  # each candidate held this many steps
+    dodge_margin: float = 0.1  # m beyond collision_dist: a closer predicted pass makes the robot dodge
 
 
 def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParams:
@@ -63,6 +71,7 @@ def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParam
     req(p.horizon >= 1, "horizon", "must be at least 1")
     req(p.iterations >= 1, "iterations", "must be at least 1")
     req(p.solver in SOLVERS, "solver", f"must be one of {SOLVERS}, got {p.solver!r}")
+    req(p.prediction in PREDICTIONS, "prediction", f"must be one of {PREDICTIONS}, got {p.prediction!r}")
     req(1 <= p.screened <= N_ESCAPE_STARTS, "screened", f"must be in 1..{N_ESCAPE_STARTS} (the escape starts)")
     req(1 <= p.starts <= p.screened, "starts", "must be in 1..screened")
     req(p.solver == "fast" or 0 <= p.screen < p.iterations, "screen", "must be in 0..iterations - 1 (solvers exact, gated)")
@@ -85,4 +94,6 @@ def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParam
     req(p.body_radius > 0, "body_radius", "must be positive")
     req(p.corner_margin >= 0 and p.other_speed >= 0, "corner_margin", "margins must be non-negative")
     req(p.escape_gain >= 0, "escape_gain", "must be non-negative")
+    req(p.dodge_steps >= 1, "dodge_steps", "must be at least 1")
+    req(p.dodge_margin >= 0, "dodge_margin", "must be non-negative")
     return p

@@ -2,7 +2,9 @@
 
 The filter reads no privileged information: the robot's own pose, its two neighbours' positions
 (from the observation's relative distances and bearings) and the nearest obstacle point of its
-own lidar scan (the observation's d_obs, a_obs).
+own lidar scan (the observation's d_obs, a_obs). The one exception is opt-in: `filter.prediction:
+oracle` (beyond the paper, its "oracle model to predict the future locations of nearby moving agents")
+also takes the velocities of the bodies under those points from the simulator (`oracle_velocities`).
 """
 
 from __future__ import annotations
@@ -10,8 +12,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ..env.observation import column
+from ..env.observation import column, neighbours
 from ..env.params import EnvParams
+from ..env.state import EnvState
 from .certify import certify
 from .nmpc import nmpc_filter_batch
 from .params import FilterParams
@@ -28,13 +31,56 @@ def perceived_points(obs: jax.Array, pose: jax.Array, p: EnvParams):
     return nbrs, at("d_obs", "a_obs")
 
 
-def filter_actions(fp: FilterParams, p: EnvParams, pose, obs, a_rl, warm):
+ON_BODY = 0.02  # m: a scan point this close to a moving body's surface lies on it (hits are exact in simulation)
+
+
+def oracle_velocities(state: EnvState, obs: jax.Array, p: EnvParams) -> jax.Array:
+    """(N, 3, 2) world-frame velocities of each robot's two neighbours and of the body under its
+    nearest obstacle point, for one environment. A robot is taken to keep its last applied action's
+    speed along its heading; a dynamic obstacle its velocity; anything else (walls, static obstacles)
+    stands still. The filter predicts them at constant velocity over its horizon."""
+    pose = state.pose  # (N, 3)
+    n = p.n_robots
+    vel = state.prev_action[:, :1] * jnp.stack([jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])], -1)  # (N, 2)
+    _, q = perceived_points(obs, pose, p)  # (N, 2) nearest obstacle points
+    o = state.obstacles
+    centres = jnp.concatenate([o.dyn_pos, pose[:, :2]], 0)  # (M+N, 2) the bodies that move
+    radii = jnp.concatenate([o.dyn_r, jnp.full((n,), p.robot_radius)], 0)
+    body_vel = jnp.concatenate([o.dyn_vel, vel], 0)
+    m = o.dyn_pos.shape[0]
+    other = jnp.concatenate([jnp.broadcast_to(o.dyn_mask, (n, m)), ~jnp.eye(n, dtype=bool)], 1)  # (N, M+N) not itself
+    gap = q[:, None, :] - centres[None]  # (N, M+N, 2)
+    surface = jnp.where(other, jnp.sqrt(jnp.sum(gap * gap, -1) + 1e-12) - radii, jnp.inf)  # (N, M+N)
+    # one-hot of the closest moving body rather than argmin + gather (cf. nmpc.cheapest)
+    near = (surface <= jnp.min(surface, 1, keepdims=True)) & (surface < ON_BODY)  # (N, M+N)
+    w = near / jnp.maximum(jnp.sum(near, 1, keepdims=True), 1)
+    obstacle_vel = w @ body_vel  # (N, 2); 0 for a static point
+    return jnp.concatenate([vel[neighbours(n)], obstacle_vel[:, None]], 1)
+
+
+def point_velocities(fp: FilterParams, p: EnvParams, state: EnvState, obs: jax.Array):
+    """What `filter_actions` needs for `fp.prediction`: None (points held fixed, the paper) or the
+    oracle's (*B, N, 3, 2) velocities for states and observations with leading batch dims B."""
+    if fp.prediction == "none" or fp.mode == "off":
+        return None
+    f = oracle_velocities
+    for _ in range(obs.ndim - 2):
+        f = jax.vmap(f, (0, 0, None))
+    return f(state, obs, p)
+
+
+def filter_actions(fp: FilterParams, p: EnvParams, pose, obs, a_rl, warm, velocities=None):
     """The filter for a batch of environments: pose (*B, N, 3), obs (*B, N, D), a_rl (*B, N, 2),
     warm (*B, N, T, 2), with any leading batch dims B (none for one environment). All B x N robots
-    are solved as one batch, so the gated solver can compact its exact solves across environments."""
+    are solved as one batch, so the gated solver can compact its exact solves across environments.
+    velocities (*B, N, 3, 2): `point_velocities`, required when fp.prediction is not "none"."""
+    if fp.mode != "off" and (fp.prediction == "none") != (velocities is None):
+        raise ValueError(f"filter.prediction={fp.prediction!r} needs velocities from point_velocities() "
+                         "exactly when it is not 'none'")
     lead = pose.shape[:-1]  # (*B, N)
     flat = lambda v: v.reshape((-1,) + v.shape[len(lead):])  # noqa: E731
     pose, obs, a_rl, warm = flat(pose), flat(obs), flat(a_rl), flat(warm)
+    velocities = None if velocities is None else flat(velocities)
     if fp.mode == "off":
         zero = jnp.zeros(a_rl.shape[:1])
         a_safe, info = a_rl, {"changed": zero > 0, "delta": jnp.zeros_like(a_rl), "cost": zero, "residual": zero,
@@ -45,9 +91,14 @@ def filter_actions(fp: FilterParams, p: EnvParams, pose, obs, a_rl, warm):
         n = lead[-1]
         nbrs, obstacle = jax.vmap(lambda o, x: perceived_points(o, x, p))(obs.reshape((-1, n) + obs.shape[1:]),
                                                                         pose.reshape(-1, n, 3))
-        a_safe, warm, info = nmpc_filter_batch(fp, pose, nbrs.reshape(-1, 2, 2), obstacle.reshape(-1, 2), a_rl, warm)
+        a_safe, warm, info = nmpc_filter_batch(fp, pose, nbrs.reshape(-1, 2, 2), obstacle.reshape(-1, 2), a_rl, warm,
+                                               velocities if fp.nmpc_prediction else None)
         if fp.mode == "certified":
-            a_safe, fallback = jax.vmap(lambda a, r: certify(a, r, fp))(a_safe, obs[:, : p.n_rays])
+            if velocities is None:
+                a_safe, fallback = jax.vmap(lambda a, r: certify(a, r, fp))(a_safe, obs[:, : p.n_rays])
+            else:  # the dodge: the nearest obstacle point and the velocity of the body under it
+                threat = (pose, obstacle.reshape(-1, 2), velocities[:, 2])
+                a_safe, fallback = jax.vmap(lambda a, r, t: certify(a, r, fp, t))(a_safe, obs[:, : p.n_rays], threat)
             delta = jnp.abs(a_safe - a_rl)
             info = {**info, "fallback": fallback, "delta": delta, "changed": jnp.max(delta, -1) > fp.changed_tol}
     unflat = lambda v: v.reshape(lead + v.shape[1:])  # noqa: E731

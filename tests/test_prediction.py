@@ -1,0 +1,175 @@
+"""filter.prediction = oracle: moving points in the NMPC (by hand and against IPOPT), the oracle's
+velocities on hand-built states, and the certified check's dodge against a body that does not yield."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxform import config, env
+from jaxform.env.observation import observe, scan
+from jaxform.safety import FilterParams, cost, rollout, shift, solve
+from jaxform.safety.closed_loop import run
+from jaxform.safety.nmpc import engaged, predicted
+from jaxform.safety.reference import IpoptFilter
+from jaxform.safety.shield import filter_actions, oracle_velocities, perceived_points, point_velocities
+
+P = FilterParams()
+
+
+def test_moving_points_cost_by_hand():
+    """Point j at step k sits at q_j + k dt u_j; with u = 0 the cost is the paper's, bit for bit."""
+    a = jax.random.uniform(jax.random.PRNGKey(0), (20, 2), maxval=0.6)
+    x0 = jnp.array([0.5, -0.2, 0.4])
+    q = jnp.array([[1.0, 0.0], [0.0, 1.0], [0.6, 0.4]])
+    u = jnp.array([[0.0, 0.0], [0.2, -0.5], [-0.3, 0.0]])
+    a_rl = jnp.array([0.3, 0.1])
+    xs = np.asarray(rollout(x0, a, 0.1))[:, :2]  # (21, 2)
+    k = np.arange(21)[:, None] * 0.1
+    close = sum(4.0 * np.exp(-20.0 * np.linalg.norm(xs - (np.asarray(q[j]) + k * np.asarray(u[j])), axis=1)).sum()
+                for j in range(3))
+    dev = np.asarray(a_rl - a[0])
+    want = 10 * dev @ dev + 0.001 * float(jnp.sum(a[1:] ** 2)) + close
+    moving = jnp.concatenate([q, u], -1)  # (3, 4)
+    assert float(cost(a, x0, a_rl, moving, P)) == pytest.approx(want, rel=1e-5)
+    still = jnp.concatenate([q, jnp.zeros_like(u)], -1)
+    assert float(cost(a, x0, a_rl, still, P)) == float(cost(a, x0, a_rl, q, P))
+    np.testing.assert_allclose(np.asarray(predicted(moving, 3, 0.1))[2], np.asarray(q + 0.2 * u), atol=1e-6)
+
+
+def test_moving_points_against_ipopt():
+    """The exact solver on moving points against IPOPT on the same predicted problem."""
+    n = 40
+    rng = np.random.default_rng(5)
+    x0 = np.stack([rng.uniform(-3, 3, n), rng.uniform(-3, 3, n), rng.uniform(-np.pi, np.pi, n)], 1)
+    ang, dist = rng.uniform(-np.pi, np.pi, (n, 3)), rng.uniform(0.3, 1.2, (n, 3))
+    q = x0[:, None, :2] + dist[..., None] * np.stack([np.cos(ang), np.sin(ang)], -1)
+    heading = rng.uniform(-np.pi, np.pi, (n, 3))
+    u = rng.uniform(0.0, 0.5, (n, 3, 1)) * np.stack([np.cos(heading), np.sin(heading)], -1)
+    pts = np.concatenate([q, u], -1).astype(np.float32)  # (n, 3, 4)
+    a_rl = np.stack([rng.uniform(0, 0.75, n), rng.uniform(-0.75, 0.75, n)], 1)
+    p = FilterParams(solver="exact", iterations=10)
+    solve_b = jax.jit(jax.vmap(lambda x, a, q, w: solve(x, a, q, w, p)))
+    a_cold, _, _ = solve_b(x0, a_rl, pts, jnp.zeros((n, 20, 2)))
+    a_jax, j_jax, _ = solve_b(x0, a_rl, pts, jax.vmap(shift)(a_cold))  # and from a warm start
+    ref = IpoptFilter(p)
+    out = [ref.compare(x0[i], a_rl[i], pts[i], a_jax[i], j_jax[i]) for i in range(n)]
+    gaps = np.array([c.gap for c in out])
+    assert all(c.ok for c in out)
+    assert np.median(gaps) <= 1e-4 and np.percentile(gaps, 95) <= 1e-2
+    assert np.mean([c.agree for c in out]) >= 0.9
+    # The prediction is not a no-op: the plans IPOPT finds with the points held fixed cost far more
+    # on the moving problem than the JAX solutions.
+    fixed = np.stack([ref.solve(x0[i], a_rl[i], pts[i, :, :2])[0] for i in range(n)]).astype(np.float32)
+    j_fixed = jax.vmap(lambda a, x, ar, q: cost(a, x, ar, q, p))(fixed, x0, a_rl, pts)
+    assert np.max(np.asarray(j_fixed) / np.asarray(j_jax)) > 2.0
+
+
+def test_gate_looks_along_the_prediction():
+    x0 = jnp.zeros(3)
+    far = jnp.array([[3.0, 3.0, 0.0, 0.0], [-3.0, 3.0, 0.0, 0.0], [0.0, 0.9, 0.0, 0.0]])
+    assert not bool(engaged(x0, far, P)) and not bool(engaged(x0, far[:, :2], P))
+    coming = far.at[2, 3].set(-0.3)  # 0.9 m away, closing at 0.3 m/s: within 0.5 m after 1.4 s
+    assert bool(engaged(x0, coming, P))
+
+
+def test_oracle_velocities_by_hand(state_factory):
+    """Neighbours move at their last speed along their heading; the obstacle point's velocity is that
+    of the dynamic obstacle or non-neighbour robot under it, and zero on a static cylinder."""
+    p = env.EnvParams(n_robots=4, n_static_max=1, n_dynamic_max=1)
+    pose = np.array([[0.0, 0.0, 0.0], [0.0, 1.2, 0.5], [2.5, 2.5, 1.0], [-1.2, 0.0, -2.0]])
+    prev = np.array([[0.1, 0.0], [0.4, 0.2], [0.6, 0.0], [0.3, -0.1]])
+    s = state_factory(p, pose, circles=[(-1.2, -0.8, 0.2)], dynamic=[(0.6, -0.45, 0.15, 0.2, -0.1)], prev_action=prev)
+    look = jax.jit(lambda s: (lambda obs: (obs, oracle_velocities(s, obs, p)))(observe(s, p, scan(s, p))[0]))
+    obs, vel = look(s)
+    vel = np.asarray(vel)  # (4, 3, 2)
+    own = prev[:, :1] * np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], -1)  # (4, 2)
+    np.testing.assert_allclose(vel[:, 0], own[[3, 0, 1, 2]], atol=1e-6)  # ring neighbour i-1
+    np.testing.assert_allclose(vel[:, 1], own[[1, 2, 3, 0]], atol=1e-6)  # ring neighbour i+1
+    _, q = perceived_points(obs, s.pose, p)
+    assert np.linalg.norm(np.asarray(q[0]) - [0.6, -0.45]) == pytest.approx(0.15, abs=1e-3)
+    np.testing.assert_allclose(vel[0, 2], [0.2, -0.1], atol=1e-6)  # robot 0: on the dynamic cylinder
+    assert np.linalg.norm(np.asarray(q[3]) - [-1.2, -0.8]) == pytest.approx(0.2, abs=1e-3)
+    np.testing.assert_allclose(vel[3, 2], [0.0, 0.0], atol=1e-6)  # robot 3: on the static one
+    # Robot 3 next to robot 1, which is not its ring neighbour (0 and 2 are): robot 1's obstacle point.
+    s2 = s.replace(pose=s.pose.at[3].set(jnp.array([0.0, 1.65, 0.0])), prev_action=s.prev_action.at[3].set(jnp.array([0.5, 0.0])))
+    np.testing.assert_allclose(np.asarray(look(s2)[1])[1, 2], [0.5, 0.0], atol=1e-6)
+
+
+def dodge_scene(state_factory, fp: FilterParams):
+    """Robot 0 of a formation stands still (its policy asks a = 0) while a dynamic cylinder drives
+    straight at it from the side at 0.3 m/s. Returns per-step (hit, robot 0's fallback index)."""
+    p = env.EnvParams(n_robots=3, n_static_max=0, n_dynamic_max=1, max_steps=200, stuck_ends=False)
+    pose = [[0.0, 0.0, 0.0], [-1.0, 0.6, 0.0], [-1.0, -0.6, 0.0]]
+    s = state_factory(p, pose, target=(-3.5, 3.5), dynamic=[(0.0, 2.0, 0.2, 0.0, -0.3)])
+
+    @jax.jit
+    def go(s):
+        def body(c, k):
+            obs, s, warm = c
+            a, warm, info = filter_actions(fp, p, s.pose, obs, jnp.zeros((3, 2)), warm, point_velocities(fp, p, s, obs))
+            obs, s, _, _, _, inf = env.step(k, s, a, p)
+            return (obs, s, warm), (inf["collision_obstacle"][0], info.get("fallback", jnp.zeros(3, jnp.int32))[0])
+        obs, _ = observe(s, p, scan(s, p))
+        return jax.lax.scan(body, (obs, s, jnp.zeros((3, 20, 2))), jax.random.split(jax.random.PRNGKey(1), 80))[1]
+
+    hit, fallback = go(s)
+    return np.asarray(hit), np.asarray(fallback)
+
+
+def test_the_dodge_steps_out_of_the_way(state_factory):
+    hit, _ = dodge_scene(state_factory, FilterParams(mode="certified"))
+    assert hit.any()  # held in place, passive safety only: the cylinder drives into it
+    hit, fallback = dodge_scene(state_factory, FilterParams(mode="certified", prediction="oracle"))
+    assert not hit.any() and (fallback == 3).any()
+
+
+def test_the_dodge_keeps_the_guarantee_and_cuts_the_hits():
+    """Robots that stand still among 4 dynamic obstacles (the proposal the check cannot save): with
+    the dodge, still no collision while moving and none with walls or robots, and far fewer robots
+    driven into than without it, on the same episodes."""
+    p = env.EnvParams(n_robots=3, n_dynamic_min=4, n_dynamic_max=4, dynamic_speed_max=0.3, max_steps=200,
+                      stuck_ends=False)
+    go = jax.jit(run, static_argnums=(1, 2, 3, 4, 5))
+    plain = go(jax.random.PRNGKey(3), p, FilterParams(mode="certified"), "still", 64, 200)
+    dodge = go(jax.random.PRNGKey(3), p, FilterParams(mode="certified", prediction="oracle"), "still", 64, 200)
+    assert not np.any(np.asarray(dodge["hit_while_moving"]))
+    assert not np.any(np.asarray(dodge["wall"]) | np.asarray(dodge["robot"]))
+    hits, dodged = np.sum(np.asarray(plain["obstacle"])), np.sum(np.asarray(dodge["obstacle"]))
+    assert hits >= 15 and dodged < 0.25 * hits
+
+
+def test_prediction_errors():
+    with pytest.raises(config.ConfigError, match="filter.prediction: must be one of"):
+        config.load_dict({"filter": {"prediction": "kalman"}})
+    p = env.EnvParams()
+    obs, s = jax.jit(env.reset, static_argnums=1)(jax.random.PRNGKey(0), p)
+    fp = FilterParams(prediction="oracle")
+    with pytest.raises(ValueError, match="needs velocities"):
+        filter_actions(fp, p, s.pose, obs, jnp.zeros((3, 2)), jnp.zeros((3, 20, 2)))
+    assert point_velocities(FilterParams(), p, s, obs) is None
+    assert point_velocities(fp, p, s, obs).shape == (3, 3, 2)
+    # With leading batch dims (training's (E, N, ...)): each environment's own velocities.
+    obs_b, s_b = jax.jit(jax.vmap(env.reset, (0, None)), static_argnums=1)(jax.random.split(jax.random.PRNGKey(1), 2), p)
+    s_b = s_b.replace(prev_action=jnp.full((2, 3, 2), 0.5))
+    vel = np.asarray(point_velocities(fp, p, s_b, obs_b))  # (2, 3, 3, 2)
+    assert vel.shape == (2, 3, 3, 2)
+    np.testing.assert_allclose(np.linalg.norm(vel[:, :, :2], axis=-1), 0.5, atol=1e-5)  # both neighbours at 0.5 m/s
+
+
+def test_the_dodge_leaves_static_points_to_the_bound():
+    """With a static body under the obstacle point (velocity 0) the check sends what it sends without
+    the dodge, even where the chosen action passes within collision_dist + dodge_margin of the point."""
+    from jaxform.safety.certify import certify
+
+    fp = FilterParams(mode="certified", prediction="oracle")
+    key = jax.random.PRNGKey(0)
+    ranges = jax.random.uniform(key, (64, 40), minval=0.2, maxval=1.0)
+    a = jax.random.uniform(jax.random.PRNGKey(1), (64, 2), minval=jnp.array([0.0, -0.75]), maxval=jnp.array([0.75, 0.75]))
+    pose = jnp.zeros((64, 3))
+    point = jnp.stack([ranges[:, 0], jnp.zeros(64)], -1)  # the return straight ahead, 0.2-1.0 m away
+    plain = jax.jit(jax.vmap(lambda a, r: certify(a, r, fp)))(a, ranges)
+    still = jax.jit(jax.vmap(lambda a, r, t: certify(a, r, fp, t)))(a, ranges, (pose, point, jnp.zeros((64, 2))))
+    np.testing.assert_array_equal(np.asarray(plain[0]), np.asarray(still[0]))
+    moving = jax.jit(jax.vmap(lambda a, r, t: certify(a, r, fp, t)))(a, ranges, (pose, point, jnp.tile(jnp.array([-0.3, 0.0]), (64, 1))))
+    assert np.any(np.asarray(moving[1]) == 3)  # and the same returns coming closer make some robots dodge
