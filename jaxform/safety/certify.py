@@ -19,7 +19,8 @@ safe, but a robot held in place can still be driven into by a body that does not
 velocity of the body under the nearest obstacle point, each candidate action is held for dodge_steps
 and scored by its smallest predicted distance to that point moving at constant velocity. When that body
 moves and the chosen action's score falls below collision_dist + dodge_margin, the certified candidate
-with the best score is sent instead. Every candidate sent is still certified (or a turn in place), so the guarantee holds.
+with the best score is sent instead. Every candidate sent is still certified (or a turn in place), so
+the guarantee holds.
 """
 
 from __future__ import annotations

@@ -7,8 +7,9 @@
 Single shooting over the control sequence a (T, 2); the state box is an exterior quadratic
 penalty (box_weight * sum relu(|p| - 4.65)^2). The neighbours and the nearest obstacle point are
 held fixed over the horizon, as in the paper (points (P, 2)), or, beyond the paper, predicted at
-constant velocity (points (P, 4): positions and velocities; `filter.prediction`, safety/shield.py). Warm start: the previous solution shifted by one. Three solvers
-(`filter.solver`), all fixed-iteration and static-shaped, so they jit and vmap over robots and envs:
+constant velocity (points (P, 4): positions and velocities; `filter.prediction`, safety/shield.py).
+Warm start: the previous solution shifted by one. Three solvers (`filter.solver`), all
+fixed-iteration and static-shaped, so they jit and vmap over robots and envs:
 - fast: K Nesterov steps, each a gradient step scaled by a diagonal Gauss-Newton preconditioner and
   projected onto the control box;
 - exact: escape starts (the problem has a spurious "stop" KKT point), safeguarded Nesterov steps and

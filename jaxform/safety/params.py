@@ -24,7 +24,8 @@ class FilterParams:
     # none: the neighbours and the obstacle point held fixed over the horizon (the paper); oracle: moved at
     # constant velocity, with the velocities of the bodies they lie on from the simulator (shield.py)
     prediction: str = struct.field(pytree_node=False, default="none")
-    nmpc_prediction: bool = struct.field(pytree_node=False, default=True)  # the NMPC moves the points; off: only the dodge uses them
+    # with prediction: the NMPC moves the points too (true), or only the certified check's dodge uses them (false)
+    nmpc_prediction: bool = struct.field(pytree_node=False, default=True)
     # --- the exact solver (and gated's exact lane) only ---
     screened: int = struct.field(pytree_node=False, default=4)  # escape starts screened: the cheapest as they are
     screen: int = struct.field(pytree_node=False, default=3)  # steps each screened start gets before ranking

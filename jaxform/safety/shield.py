@@ -51,10 +51,11 @@ def oracle_velocities(state: EnvState, obs: jax.Array, p: EnvParams) -> jax.Arra
     other = jnp.concatenate([jnp.broadcast_to(o.dyn_mask, (n, m)), ~jnp.eye(n, dtype=bool)], 1)  # (N, M+N) not itself
     gap = q[:, None, :] - centres[None]  # (N, M+N, 2)
     surface = jnp.where(other, jnp.sqrt(jnp.sum(gap * gap, -1) + 1e-12) - radii, jnp.inf)  # (N, M+N)
-    # one-hot of the closest moving body rather than argmin + gather (cf. nmpc.cheapest)
+    # One-hot of the closest moving body rather than argmin + gather (cf. nmpc.cheapest), summed
+    # elementwise: a GPU's default float32 matmul (TF32) would round the velocities (cf. nmpc.pick).
     near = (surface <= jnp.min(surface, 1, keepdims=True)) & (surface < ON_BODY)  # (N, M+N)
     w = near / jnp.maximum(jnp.sum(near, 1, keepdims=True), 1)
-    obstacle_vel = w @ body_vel  # (N, 2); 0 for a static point
+    obstacle_vel = jnp.sum(w[:, :, None] * body_vel[None], 1)  # (N, 2); 0 for a static point
     return jnp.concatenate([vel[neighbours(n)], obstacle_vel[:, None]], 1)
 
 
