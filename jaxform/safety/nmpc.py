@@ -262,8 +262,9 @@ def cheapest(j: jax.Array, m: int) -> jax.Array:
 def screened_starts(warm, a_rl, x0, points, p: FilterParams) -> jax.Array:
     """(screened, T, 2): the `p.screened` escape starts that are cheapest as they are, cheapest first.
     Screening costs ~1.2 us per start-step, so only these few get the screening steps. Moving points
-    (P, 4) double both: the escapes turn both ways (`escape_starts`), and 4 of 22 missed the better
-    turn on 2 of 40 random moving instances where 8 did not (tests/test_prediction.py)."""
+    (P, 4) double both: the escapes turn both ways (`escape_starts`). On 40 random moving instances
+    (the set of tests/test_prediction.py, cold, K = 10) the gap to IPOPT exceeded 1e-2 on 4 with one
+    turn direction and 4 screened, on 3 with both and 4 screened, on 1 with both and 8."""
     starts = escape_starts(warm, a_rl, x0, points, p)  # (C, T, 2)
     m = p.screened if points.shape[-1] == 2 else 2 * p.screened
     if m >= starts.shape[0]:
