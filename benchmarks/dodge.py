@@ -1,17 +1,23 @@
-"""filter.prediction = oracle against the paper's fixed points: closed-loop hits and the filter's cost.
+"""filter.prediction oracle and scan against the paper's fixed points: closed-loop hits and the filter's cost.
 
-    python benchmarks/dodge.py [--part closed_loop cost] [--envs 128] [--steps 300] [--batch 1024]
+    python benchmarks/dodge.py [--part closed_loop cost tracker] [--envs 128] [--steps 300] [--batch 1024]
 
-Writes benchmarks/results/dodge_closed_loop.json and dodge_cost.json.
+Writes benchmarks/results/dodge_closed_loop.json, dodge_cost.json and dodge_tracker.json.
 
 - Closed loop among 3-4 dynamic obstacles (0.3 m/s, they do not yield), N = 3, 5, 8, proposals
   still (every robot waits), random and adversarial (full speed at the nearest obstacle), each through
-  the certified check without and with the dodge (docs/safety.md), on the same episodes (same keys).
+  the certified check without the dodge and with it, on the oracle's and on the tracker's velocities
+  (docs/safety.md), on the same episodes (same keys).
   Counts collisions by kind and those of a moving robot (passive safety: expected 0 in both).
 - The env + filter step's time per robot (stage 2 with 3-4 dynamic obstacles, random actions, the
   paper's filter and the certified one, the paper configs' fast K = 10 and the gated K = 6), without and
-  with the prediction: both compiled first, then timed in turn (--rounds times, best of each), so the
-  ratio, the prediction's overhead, does not depend on which ran first.
+  with each prediction: all compiled first, then timed in turn (--rounds times, best of each), so the
+  ratios, the predictions' overheads, do not depend on which ran first.
+- The tracker (prediction: scan) against the oracle, over its settings (track_steps k, track_deadband):
+  random actions in random scenes, 32 environments x 150 steps each; among static obstacles (8
+  cylinders; 8 mixing cylinders, boxes and walls) the share of near returns (< 1 m) read as
+  approaching, and among 4 dynamic obstacles the share of approaching ones (> 0.1 m/s along the ray,
+  < 1 m) detected, and the median error of the approach speed.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from common import filter_variant, write_results  # noqa: E402
 
 DYNAMIC = dict(n_dynamic_min=3, n_dynamic_max=4, dynamic_speed_max=0.3)
+PREDICTIONS = ("none", "oracle", "scan")
 
 
 def closed_loop(args):
@@ -42,19 +49,20 @@ def closed_loop(args):
         p = env.check_env_params(env.EnvParams(n_robots=n, max_steps=args.steps, stuck_ends=False, **DYNAMIC))
         for kind in ("still", "random", "adversarial"):
             row = {"robots": n, "proposals": kind}
-            for pred in ("none", "oracle"):
+            for pred in PREDICTIONS:
                 out = go(jax.random.PRNGKey(n), p, FilterParams(mode="certified", prediction=pred), kind, args.envs, args.steps)
                 out = {k: np.asarray(v) for k, v in out.items()}
                 row[pred] = {"episodes": int(out["done"].sum() + args.envs), "collisions_obstacle": int(out["obstacle"].sum()),
                              "collisions_wall": int(out["wall"].sum()), "collisions_robot": int(out["robot"].sum()),
                              "collisions_while_moving": int(out["hit_while_moving"].sum())}
-            a, b = row["none"], row["oracle"]
-            row["hits_ratio"] = b["collisions_obstacle"] / max(a["collisions_obstacle"], 1)
+            a, b, c = (row[k] for k in PREDICTIONS)
+            for pred in PREDICTIONS[1:]:
+                row[f"hits_ratio_{pred}"] = row[pred]["collisions_obstacle"] / max(a["collisions_obstacle"], 1)
             records.append(row)
-            print(f"N={n} {kind:11s}: obstacle hits {a['collisions_obstacle']:4d} -> {b['collisions_obstacle']:4d} with the "
-                  f"dodge ({a['episodes']} / {b['episodes']} episodes); wall/robot {a['collisions_wall']}/"
-                  f"{a['collisions_robot']} -> {b['collisions_wall']}/{b['collisions_robot']}; while moving "
-                  f"{a['collisions_while_moving']} -> {b['collisions_while_moving']}")
+            col = lambda k: "/".join(str(r[k]) for r in (a, b, c))  # noqa: E731
+            print(f"N={n} {kind:11s}: obstacle hits {col('collisions_obstacle')} (no dodge / oracle / scan); "
+                  f"episodes {col('episodes')}; wall {col('collisions_wall')}; robot {col('collisions_robot')}; "
+                  f"while moving {col('collisions_while_moving')}")
     return records
 
 
@@ -64,7 +72,7 @@ def step_cost(args):
 
     from jaxform import env
     from jaxform.safety import FilterParams
-    from jaxform.safety.shield import filter_actions, point_velocities
+    from jaxform.safety.shield import filter_actions, init_track, point_velocities
 
     p = env.check_env_params(env.EnvParams(n_static_min=3, n_static_max=3, **DYNAMIC))
     lo, hi = env.action_bounds(p)
@@ -74,20 +82,21 @@ def step_cost(args):
         for spec in ("fast:10", "gated:6"):
             row = {"mode": mode, "solver": spec, "batch": b}
             runs = {}
-            for pred in ("none", "oracle"):
+            for pred in PREDICTIONS:
                 fp = filter_variant(spec, FilterParams(mode=mode, prediction=pred))
 
                 def body(c, k, fp=fp):
-                    obs, s, warm = c
+                    obs, s, warm, track = c
                     k_a, k_s = jax.random.split(k)
                     a_rl = jax.random.uniform(k_a, (b, p.n_robots, 2), minval=lo, maxval=hi)
-                    a, warm, _ = filter_actions(fp, p, s.pose, obs, a_rl, warm, point_velocities(fp, p, s, obs))
+                    vel, track = point_velocities(fp, p, s, obs, track)
+                    a, warm, _ = filter_actions(fp, p, s.pose, obs, a_rl, warm, vel)
                     obs, s, *_ = jax.vmap(env.step, (0, 0, 0, None))(jax.random.split(k_s, b), s, a, p)
-                    return (obs, s, warm), None
+                    return (obs, s, warm, track), None  # (auto-resets not re-tracked: a cost figure only)
 
                 steps = jax.jit(lambda c, key, body=body: jax.lax.scan(body, c, jax.random.split(key, args.timed_steps))[0])
                 obs, s = jax.vmap(env.reset, (0, None))(jax.random.split(jax.random.PRNGKey(0), b), p)
-                c = (obs, s, jnp.zeros((b, p.n_robots, fp.horizon, 2)))
+                c = (obs, s, jnp.zeros((b, p.n_robots, fp.horizon, 2)), init_track(fp, p, s, obs))
                 t0 = time.perf_counter()
                 c = jax.block_until_ready(steps(c, jax.random.PRNGKey(1)))
                 runs[pred] = [steps, c, float("inf")]
@@ -99,23 +108,86 @@ def step_cost(args):
                     run_[2] = min(run_[2], time.perf_counter() - t0)
             for pred, run_ in runs.items():
                 row[pred]["us_per_robot_step"] = 1e6 * run_[2] / (args.timed_steps * b * p.n_robots)
-            row["overhead_ratio"] = row["oracle"]["us_per_robot_step"] / row["none"]["us_per_robot_step"]
+            for pred in PREDICTIONS[1:]:
+                row[f"overhead_ratio_{pred}"] = row[pred]["us_per_robot_step"] / row["none"]["us_per_robot_step"]
             records.append(row)
-            print(f"{mode:9s} {spec:8s}: {row['none']['us_per_robot_step']:.2f} -> {row['oracle']['us_per_robot_step']:.2f} "
-                  f"us per robot-step (env + filter) with the prediction, x{row['overhead_ratio']:.2f}")
+            us = " / ".join(f"{row[k]['us_per_robot_step']:.2f}" for k in PREDICTIONS)
+            print(f"{mode:9s} {spec:8s}: {us} us per robot-step (env + filter), none / oracle / scan; "
+                  f"x{row['overhead_ratio_oracle']:.2f}, x{row['overhead_ratio_scan']:.2f}")
+    return records
+
+
+def tracker(args):
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxform import env
+    from jaxform.env.observation import column, perceived_points
+    from jaxform.safety import FilterParams
+    from jaxform.safety.shield import init_track, oracle_velocities, point_velocities
+
+    settings = [(k, db) for k in (1, 3, 5, 8) for db in (0.05, 0.1)]
+    fps = [FilterParams(mode="certified", prediction="scan", track_steps=k, track_deadband=db) for k, db in settings]
+    scenes = {"8 cylinders": dict(n_static_min=8, n_static_max=8),
+              "8 mixed static": dict(n_static_min=8, n_static_max=8, static_kinds=("cylinder", "box", "wall")),
+              "4 dynamic": dict(n_dynamic_min=4, n_dynamic_max=4, dynamic_speed_max=0.3)}
+    envs, steps = 32, 150
+    out = {}
+    for name, kw in scenes.items():
+        p = env.check_env_params(env.EnvParams(mode="single", max_steps=200, **kw))
+        lo, hi = env.action_bounds(p)
+
+        @jax.jit
+        def go(key, p=p, lo=lo, hi=hi):
+            k0, k1 = jax.random.split(key)
+            obs, s = jax.vmap(env.reset, (0, None))(jax.random.split(k0, envs), p)
+
+            def body(c, k):
+                obs, s, tracks = c
+                vels, tracks = zip(*(point_velocities(fp, p, s, obs, t) for fp, t in zip(fps, tracks)))
+                orc = jax.vmap(oracle_velocities, (0, 0, None))(s, obs, p)
+                q = jax.vmap(lambda o, x: perceived_points(o, x, p)[1])(obs, s.pose)
+                d = obs[..., column(p, "d_obs")]
+                ray = (q - s.pose[..., :2]) / d[..., None]
+                a = jax.random.uniform(k, (envs, p.n_robots, 2), minval=lo, maxval=hi)
+                obs2, s2, _, term, trunc, _ = jax.vmap(env.step, (0, 0, 0, None))(jax.random.split(k, envs), s, a, p)
+                done = term | trunc
+                tracks = [jax.tree.map(lambda f, t: jnp.where(done.reshape((-1,) + (1,) * (t.ndim - 1)), f, t),
+                                       init_track(fp, p, s2, obs2), t) for fp, t in zip(fps, tracks)]
+                est = jnp.stack([jnp.sum(-v[..., 2, :] * ray, -1) for v in vels])
+                return (obs2, s2, tracks), (est, jnp.sum(-orc[..., 2, :] * ray, -1), jnp.sum(orc[..., 2, :] ** 2, -1) > 1e-4, d)
+            return jax.lax.scan(body, (obs, s, [init_track(fp, p, s, obs) for fp in fps]), jax.random.split(k1, steps))[1]
+
+        est, true, moving, d = (np.asarray(x)[1:] for x in go(jax.random.PRNGKey(0)))
+        est = np.moveaxis(est, 1, 0).reshape(len(fps), -1)
+        true, moving, d = true.ravel(), moving.ravel(), d.ravel()
+        still, coming = ~moving & (d < 1.0), moving & (d < 1.0) & (true > 0.1)
+        for j, (k, db) in enumerate(settings):
+            row = out.setdefault((k, db), {"track_steps": k, "track_deadband": db})
+            row[name] = ({"returns": int(coming.sum()), "detected": float(np.mean(est[j][coming] > 0)),
+                          "median_abs_error_mps": float(np.median(np.abs(est[j][coming] - true[coming])))}
+                         if moving.any() else {"returns": int(still.sum()), "read_as_approaching": float(np.mean(est[j][still] > 0))})
+    records = list(out.values())
+    for r in records:
+        dyn = r["4 dynamic"]
+        print(f"k={r['track_steps']} deadband {r['track_deadband']:.2f} m/s: static near returns read as approaching "
+              f"{100 * r['8 cylinders']['read_as_approaching']:.1f}% (cylinders), "
+              f"{100 * r['8 mixed static']['read_as_approaching']:.1f}% (mixed); approaching dynamic ones detected "
+              f"{100 * dyn['detected']:.1f}%, median error {dyn['median_abs_error_mps']:.3f} m/s")
     return records
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--part", nargs="+", choices=["closed_loop", "cost"], default=["closed_loop", "cost"])
+    ap.add_argument("--part", nargs="+", choices=["closed_loop", "cost", "tracker"], default=["closed_loop", "cost", "tracker"])
     ap.add_argument("--envs", type=int, default=128)
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--batch", type=int, default=1024, help="environments in the step-cost figure")
     ap.add_argument("--timed-steps", type=int, default=20)
     ap.add_argument("--rounds", type=int, default=5)
     args = ap.parse_args()
-    for part, fn in (("closed_loop", closed_loop), ("cost", step_cost)):
+    for part, fn in (("closed_loop", closed_loop), ("cost", step_cost), ("tracker", tracker)):
         if part in args.part:
             t0 = time.perf_counter()
             records = fn(args)

@@ -36,7 +36,7 @@ import numpy as np
 from . import config as cfg_mod
 from . import env
 from .env.params import STARTS
-from .safety.shield import filter_actions, point_velocities
+from .safety.shield import filter_actions, init_track, point_velocities
 
 PROTOCOLS = ("goal", "goal_obstacles", "spath", "configs", "configs_obstacles", "more_obstacles", "generalisation")
 CONTROLLERS = ("dmpc", "heuristic")
@@ -94,9 +94,10 @@ def run_episodes(key, act: Callable, p: env.EnvParams, fp, episodes: int, steps:
                "hit": jnp.int32(0), "stuck": False, "formation_error": 0.0, "interventions": 0.0, "min_clearance": jnp.inf, "return": 0.0}
 
         def body(c, kk):
-            obs, s, warm, active, rec = c
+            obs, s, warm, track, active, rec = c
             a_rl = act(obs)
-            a, warm, finfo = filter_actions(fp, pp, s.pose, obs, a_rl, warm, point_velocities(fp, pp, s, obs))
+            vel, track = point_velocities(fp, pp, s, obs, track)  # None unless filter.prediction is set
+            a, warm, finfo = filter_actions(fp, pp, s.pose, obs, a_rl, warm, vel)
             obs, s, reward, term, trunc, info = env.step(kk, s, a, pp, a_rl)
             done = term | trunc
             stuck_end = info["stuck"] & pp.stuck_ends
@@ -115,10 +116,12 @@ def run_episodes(key, act: Callable, p: env.EnvParams, fp, episodes: int, steps:
                    "return": rec["return"] + active * jnp.mean(reward),
                    "min_clearance": jnp.where(active, jnp.minimum(rec["min_clearance"], jnp.min(info["min_clearance"])),
                                               rec["min_clearance"])}
-            return (obs, s, warm, active & ~done, new), None
+            return (obs, s, warm, track, active & ~done, new), None
 
         warm = jnp.zeros((pp.n_robots, fp.horizon, 2))
-        (_, s, _, _, rec), _ = jax.lax.scan(body, (obs, s, warm, jnp.bool_(True), rec), jax.random.split(k1, steps))
+        # an ended episode's rows are not recorded, so neither warm nor track needs a reset
+        (_, s, _, _, _, rec), _ = jax.lax.scan(body, (obs, s, warm, init_track(fp, pp, s, obs), jnp.bool_(True), rec),
+                                               jax.random.split(k1, steps))
         n = jnp.maximum(rec["length"], 1)
         return {**rec, "formation_error": rec["formation_error"] / n, "interventions": rec["interventions"] / n}
 
@@ -212,14 +215,16 @@ def replay(key, act, case: Case, fp, i: int):
         obs, s = env.reset(k0, pp)
 
         def body(c, kk):
-            obs, s, warm = c
+            obs, s, warm, track = c
             a_rl = act(obs)
-            a, warm, finfo = filter_actions(fp, pp, s.pose, obs, a_rl, warm, point_velocities(fp, pp, s, obs))
+            vel, track = point_velocities(fp, pp, s, obs, track)
+            a, warm, finfo = filter_actions(fp, pp, s.pose, obs, a_rl, warm, vel)
             obs2, s2, _, term, trunc, _ = env.step(kk, s, a, pp, a_rl)
-            return (obs2, s2, warm), (s2, finfo["horizon"], term | trunc)
+            return (obs2, s2, warm, track), (s2, finfo["horizon"], term | trunc)
 
         warm = jnp.zeros((pp.n_robots, fp.horizon, 2))
-        _, (states, horizons, dones) = jax.lax.scan(body, (obs, s, warm), jax.random.split(k1, case.steps))
+        _, (states, horizons, dones) = jax.lax.scan(body, (obs, s, warm, init_track(fp, pp, s, obs)),
+                                                    jax.random.split(k1, case.steps))
         states = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), s, states)
         horizons = jnp.concatenate([horizons[:1], horizons])
         return states, horizons, dones

@@ -29,7 +29,7 @@ from . import buffer as rb
 from . import config as cfg_mod
 from . import env
 from .agents import maddpg, masac
-from .safety.shield import filter_actions, point_velocities
+from .safety.shield import filter_actions, init_track, point_velocities
 from .train_config import TrainConfig
 
 
@@ -51,6 +51,7 @@ class TrainState:
     env_state: Any  # EnvState batched over E
     obs: jax.Array  # (E, N, D)
     warm: jax.Array  # (E, N, T, 2) filter warm starts
+    track: Any  # tracker.Track batched over E (filter.prediction: scan), else None
     episodes: Episodes
     key: jax.Array
     iteration: jax.Array
@@ -66,7 +67,8 @@ def init_state(key, sections) -> TrainState:
                "next_obs": jnp.zeros((n, d)), "done": jnp.zeros(())}
     episodes = Episodes(*(jnp.zeros((tc.envs,)) for _ in range(6)))  # distinct buffers (donation)
     return TrainState(learner, rb.init(example, tc.buffer_size), env_state, obs,
-                      jnp.zeros((tc.envs, n, fp.horizon, 2)), episodes, k_run, jnp.zeros((), jnp.int32))
+                      jnp.zeros((tc.envs, n, fp.horizon, 2)), init_track(fp, p, env_state, obs), episodes, k_run,
+                      jnp.zeros((), jnp.int32))
 
 
 def algorithm(ac: masac.AgentConfig):
@@ -87,7 +89,7 @@ def make_iteration(sections):
         a_rand = jax.random.uniform(k_rand, a_pi.shape, minval=lo, maxval=hi)
         a_rl = jnp.where(ts.buffer.size < tc.warmup, a_rand, a_pi)
         # 2. the safety filter, on what each robot perceives
-        vel = point_velocities(fp, p, ts.env_state, ts.obs)  # None unless filter.prediction is set
+        vel, track = point_velocities(fp, p, ts.env_state, ts.obs, ts.track)  # None unless filter.prediction is set
         a_safe, warm, finfo = filter_actions(fp, p, ts.env_state.pose, ts.obs, a_rl, ts.warm, vel)  # all E x N robots at once
         # 3. step the environments (the reward penalises a_rl's deviation from a_safe)
         obs2, env_state, reward, term, trunc, info = jax.vmap(env.step, (0, 0, 0, None, 0))(
@@ -119,7 +121,10 @@ def make_iteration(sections):
                    "filter_overflow": jnp.mean(finfo["overflow"]), **losses}  # gated solver: engaged, no exact slot
         e = jax.tree.map(lambda x: jnp.where(done, 0.0, x), e)
         warm = jnp.where(done[:, None, None, None], 0.0, warm)
-        ts = TrainState(learner, buf, env_state, obs2, warm, e, key, ts.iteration + 1)
+        if track is not None:  # a new episode's first scan: nothing to compare it with
+            track = jax.tree.map(lambda fresh, t: jnp.where(done.reshape(done.shape + (1,) * (t.ndim - 1)), fresh, t),
+                                 init_track(fp, p, env_state, obs2), track)
+        ts = TrainState(learner, buf, env_state, obs2, warm, track, e, key, ts.iteration + 1)
         return ts, metrics
 
     return iteration

@@ -12,7 +12,7 @@ from jaxform.safety import FilterParams, cost, rollout, shift, solve
 from jaxform.safety.closed_loop import run
 from jaxform.safety.nmpc import engaged, predicted
 from jaxform.safety.reference import IpoptFilter
-from jaxform.safety.shield import filter_actions, oracle_velocities, perceived_points, point_velocities
+from jaxform.safety.shield import filter_actions, init_track, oracle_velocities, perceived_points, point_velocities
 
 P = FilterParams()
 
@@ -106,12 +106,14 @@ def dodge_scene(state_factory, fp: FilterParams):
     @jax.jit
     def go(s):
         def body(c, k):
-            obs, s, warm = c
-            a, warm, info = filter_actions(fp, p, s.pose, obs, jnp.zeros((3, 2)), warm, point_velocities(fp, p, s, obs))
+            obs, s, warm, track = c
+            vel, track = point_velocities(fp, p, s, obs, track)
+            a, warm, info = filter_actions(fp, p, s.pose, obs, jnp.zeros((3, 2)), warm, vel)
             obs, s, _, _, _, inf = env.step(k, s, a, p)
-            return (obs, s, warm), (inf["collision_obstacle"][0], info.get("fallback", jnp.zeros(3, jnp.int32))[0])
+            return (obs, s, warm, track), (inf["collision_obstacle"][0], info.get("fallback", jnp.zeros(3, jnp.int32))[0])
         obs, _ = observe(s, p, scan(s, p))
-        return jax.lax.scan(body, (obs, s, jnp.zeros((3, 20, 2))), jax.random.split(jax.random.PRNGKey(1), 80))[1]
+        c = (obs, s, jnp.zeros((3, 20, 2)), init_track(fp, p, s, obs))
+        return jax.lax.scan(body, c, jax.random.split(jax.random.PRNGKey(1), 80))[1]
 
     hit, fallback = go(s)
     return np.asarray(hit), np.asarray(fallback)
@@ -147,12 +149,12 @@ def test_prediction_errors():
     fp = FilterParams(prediction="oracle")
     with pytest.raises(ValueError, match="needs velocities"):
         filter_actions(fp, p, s.pose, obs, jnp.zeros((3, 2)), jnp.zeros((3, 20, 2)))
-    assert point_velocities(FilterParams(), p, s, obs) is None
-    assert point_velocities(fp, p, s, obs).shape == (3, 3, 2)
+    assert point_velocities(FilterParams(), p, s, obs) == (None, None)
+    assert point_velocities(fp, p, s, obs)[0].shape == (3, 3, 2)
     # With leading batch dims (training's (E, N, ...)): each environment's own velocities.
     obs_b, s_b = jax.jit(jax.vmap(env.reset, (0, None)), static_argnums=1)(jax.random.split(jax.random.PRNGKey(1), 2), p)
     s_b = s_b.replace(prev_action=jnp.full((2, 3, 2), 0.5))
-    vel = np.asarray(point_velocities(fp, p, s_b, obs_b))  # (2, 3, 3, 2)
+    vel = np.asarray(point_velocities(fp, p, s_b, obs_b)[0])  # (2, 3, 3, 2)
     assert vel.shape == (2, 3, 3, 2)
     np.testing.assert_allclose(np.linalg.norm(vel[:, :, :2], axis=-1), 0.5, atol=1e-5)  # both neighbours at 0.5 m/s
 

@@ -95,3 +95,14 @@ def observe(state: EnvState, p: EnvParams, ranges: jax.Array):
         return jnp.concatenate([scan_i, tail]), d_o
 
     return jax.vmap(one)(state.pose, ranges, nbr_xy, state.prev_action)
+
+
+def perceived_points(obs: jax.Array, pose: jax.Array, p: EnvParams):
+    """(N, 2, 2) neighbour positions and (N, 2) nearest obstacle point, from each robot's observation."""
+    def at(d, a):
+        ang = pose[:, 2] + obs[:, column(p, a)]
+        r = obs[:, column(p, d)]
+        return pose[:, :2] + r[:, None] * jnp.stack([jnp.cos(ang), jnp.sin(ang)], -1)
+
+    nbrs = jnp.stack([at("d_nbr_prev", "a_nbr_prev"), at("d_nbr_next", "a_nbr_next")], 1)
+    return nbrs, at("d_obs", "a_obs")

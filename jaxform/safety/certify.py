@@ -14,7 +14,7 @@ The bound, for one robot (proof and assumptions in docs/safety.md):
 - other bodies move at most other_speed * dt during the step.
 So clearance(p') >= min_j |x - p'| - rho - corner_margin - other_speed dt.
 
-The dodge (with `filter.prediction: oracle`, beyond the paper): the bound keeps a robot that moves
+The dodge (with `filter.prediction` oracle or scan, beyond the paper): the bound keeps a robot that moves
 safe, but a robot held in place can still be driven into by a body that does not yield. Given the
 velocity of the body under the nearest obstacle point, each candidate action is held for dodge_steps
 and scored by its smallest predicted distance to that point moving at constant velocity. When that body

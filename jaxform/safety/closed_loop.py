@@ -2,7 +2,7 @@
 
 Used by the safety test and benchmark: E environments in one scanned program, every robot's
 proposal passed through `certify` (the guarantee does not depend on the NMPC before it), with the dodge
-when fp.prediction is "oracle".
+when fp.prediction is set (oracle or scan).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from .. import env
 from ..env.observation import column
 from .certify import certify
 from .params import FilterParams
-from .shield import oracle_velocities, perceived_points
+from .shield import dodge_threat, init_track, point_velocities
 
 
 def proposals(kind: str, p: env.EnvParams):
@@ -42,24 +42,28 @@ def run(key, p: env.EnvParams, fp: FilterParams, kind: str, n_envs: int, n_steps
     k_reset, k_run = jax.random.split(key)
     obs, state = jax.vmap(env.reset, (0, None))(jax.random.split(k_reset, n_envs), p)
 
-    def one(obs, state, key):
+    def one(obs, state, track, key):
         k_a, k_s = jax.random.split(key)
         a = propose(obs, k_a)
-        if certified and fp.prediction == "oracle":  # with the dodge
-            threat = (state.pose, perceived_points(obs, state.pose, p)[1], oracle_velocities(state, obs, p)[:, 2])
+        vel, track = point_velocities(fp, p, state, obs, track)
+        if certified and vel is not None:  # with the dodge
+            threat = dodge_threat(p, state.pose, obs, vel)
             a, _ = jax.vmap(lambda ai, r, t: certify(ai, r, fp, t))(a, obs[:, : p.n_rays], threat)
         elif certified:
             a, _ = jax.vmap(lambda ai, r: certify(ai, r, fp))(a, obs[:, : p.n_rays])
         obs2, state2, _, term, trunc, info = env.step(k_s, state, a, p)
+        done = term | trunc
+        if track is not None:  # a new episode's first scan: nothing to compare it with
+            track = jax.tree.map(lambda fresh, t: jnp.where(done, fresh, t), init_track(fp, p, state2, obs2), track)
         hit = info["collision_wall"] | info["collision_obstacle"] | info["collision_robot"]
-        return obs2, state2, {"wall": jnp.any(info["collision_wall"]), "obstacle": jnp.any(info["collision_obstacle"]),
-                              "robot": jnp.any(info["collision_robot"]), "done": term | trunc,
-                              "hit_while_moving": jnp.any(hit & (a[:, 0] > 0.0))}
+        return obs2, state2, track, {"wall": jnp.any(info["collision_wall"]), "obstacle": jnp.any(info["collision_obstacle"]),
+                                     "robot": jnp.any(info["collision_robot"]), "done": done,
+                                     "hit_while_moving": jnp.any(hit & (a[:, 0] > 0.0))}
 
     def body(carry, k):
-        obs, state = carry
-        obs, state, out = jax.vmap(one)(obs, state, jax.random.split(k, n_envs))
-        return (obs, state), out
+        obs, state, track = carry
+        obs, state, track, out = jax.vmap(one)(obs, state, track, jax.random.split(k, n_envs))
+        return (obs, state, track), out
 
-    _, out = jax.lax.scan(body, (obs, state), jax.random.split(k_run, n_steps))
+    _, out = jax.lax.scan(body, (obs, state, init_track(fp, p, state, obs)), jax.random.split(k_run, n_steps))
     return out

@@ -12,7 +12,7 @@ N_ESCAPE_STARTS = 13  # nmpc.escape_starts' C
 MIN_GATE_SLOTS = 8  # the gated solver's exact slots per group, at least (nmpc.gate_slots)
 MODES = ("paper", "certified", "off")
 SOLVERS = ("fast", "exact", "gated")
-PREDICTIONS = ("none", "oracle")
+PREDICTIONS = ("none", "oracle", "scan")
 
 
 @struct.dataclass
@@ -22,7 +22,8 @@ class FilterParams:
     iterations: int = struct.field(pytree_node=False, default=20)  # K projected-gradient steps
     solver: str = struct.field(pytree_node=False, default="fast")  # fast | exact | gated (nmpc.solve_batch)
     # none: the neighbours and the obstacle point held fixed over the horizon (the paper); oracle: moved at
-    # constant velocity, with the velocities of the bodies they lie on from the simulator (shield.py)
+    # constant velocity, with the velocities of the bodies they lie on from the simulator (shield.py);
+    # scan: the same, with velocities estimated from the robot's own last two observations (tracker.py)
     prediction: str = struct.field(pytree_node=False, default="none")
     # with prediction: the NMPC moves the points too (true), or only the certified check's dodge uses them (false)
     nmpc_prediction: bool = struct.field(pytree_node=False, default=True)
@@ -58,9 +59,13 @@ class FilterParams:
     other_speed: float = 0.75  # bound on the speed of any other body (robots 0.75, obstacles 0.3)
     lidar_min: float = 0.12
     escape_gain: float = 2.0  # rad/s per rad: the last fallback's turn away from the nearest return
-    # --- the dodge (certified with prediction: oracle): step out of the way of a body that moves ---
+    # --- the dodge (certified, with a prediction): step out of the way of a body that moves ---
     dodge_steps: int = struct.field(pytree_node=False, default=10)  # each candidate held this many steps
     dodge_margin: float = 0.1  # m beyond collision_dist: a closer predicted pass makes the robot dodge
+    # --- prediction: scan (tracker.py) ---
+    track_steps: int = struct.field(pytree_node=False, default=5)  # k: approach speeds over the last k steps
+    track_deadband: float = 0.1  # m/s: slower approaches are the scan's sampling noise, taken as still
+    track_max_speed: float = 1.0  # m/s: faster "approaches" are the nearest point jumping to another body
 
 
 def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParams:
@@ -97,4 +102,7 @@ def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParam
     req(p.escape_gain >= 0, "escape_gain", "must be non-negative")
     req(p.dodge_steps >= 1, "dodge_steps", "must be at least 1")
     req(p.dodge_margin >= 0, "dodge_margin", "must be non-negative")
+    req(p.track_steps >= 1, "track_steps", "must be at least 1")
+    req(p.track_deadband >= 0, "track_deadband", "must be non-negative")
+    req(p.track_max_speed > p.track_deadband, "track_max_speed", "must exceed track_deadband")
     return p

@@ -5,6 +5,8 @@ The filter reads no privileged information: the robot's own pose, its two neighb
 own lidar scan (the observation's d_obs, a_obs). The one exception is opt-in: `filter.prediction:
 oracle` (beyond the paper, its "oracle model to predict the future locations of nearby moving agents")
 also takes the velocities of the bodies under those points from the simulator (`oracle_velocities`).
+`filter.prediction: scan` estimates them from the robot's own last two observations instead
+(tracker.py), with no privileged information.
 """
 
 from __future__ import annotations
@@ -12,23 +14,13 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ..env.observation import column, neighbours
+from ..env.observation import neighbours, perceived_points
 from ..env.params import EnvParams
 from ..env.state import EnvState
 from .certify import certify
 from .nmpc import nmpc_filter_batch
+from . import tracker
 from .params import FilterParams
-
-
-def perceived_points(obs: jax.Array, pose: jax.Array, p: EnvParams):
-    """(N, 2, 2) neighbour positions and (N, 2) nearest obstacle point, from each robot's observation."""
-    def at(d, a):
-        ang = pose[:, 2] + obs[:, column(p, a)]
-        r = obs[:, column(p, d)]
-        return pose[:, :2] + r[:, None] * jnp.stack([jnp.cos(ang), jnp.sin(ang)], -1)
-
-    nbrs = jnp.stack([at("d_nbr_prev", "a_nbr_prev"), at("d_nbr_next", "a_nbr_next")], 1)
-    return nbrs, at("d_obs", "a_obs")
 
 
 ON_BODY = 0.02  # m: a scan point this close to a moving body's surface lies on it (hits are exact in simulation)
@@ -59,15 +51,42 @@ def oracle_velocities(state: EnvState, obs: jax.Array, p: EnvParams) -> jax.Arra
     return jnp.concatenate([vel[neighbours(n)], obstacle_vel[:, None]], 1)
 
 
-def point_velocities(fp: FilterParams, p: EnvParams, state: EnvState, obs: jax.Array):
-    """What `filter_actions` needs for `fp.prediction`: None (points held fixed, the paper) or the
-    oracle's (*B, N, 3, 2) velocities for states and observations with leading batch dims B."""
-    if fp.prediction == "none" or fp.mode == "off":
+def init_track(fp: FilterParams, p: EnvParams, state: EnvState, obs: jax.Array):
+    """The tracker's memory at an episode's start (its first velocities are 0, the paper's fixed points),
+    for observations (*B, N, D); None unless fp.prediction is "scan"."""
+    if fp.prediction != "scan" or fp.mode == "off":
         return None
-    f = oracle_velocities
+    f = lambda o, x: tracker.remember(o, x, fp, p)  # noqa: E731
     for _ in range(obs.ndim - 2):
-        f = jax.vmap(f, (0, 0, None))
-    return f(state, obs, p)
+        f = jax.vmap(f)
+    return f(obs, state.pose)
+
+
+def point_velocities(fp: FilterParams, p: EnvParams, state: EnvState, obs: jax.Array, track=None):
+    """What `filter_actions` needs for `fp.prediction`, and the tracker's memory for the next step:
+    (None, track) with the points held fixed (the paper); the oracle's or the tracker's (*B, N, 3, 2)
+    velocities for states and observations with leading batch dims B. track: `init_track`, then the
+    memory this function returned last step (prediction "scan" only; None otherwise)."""
+    if fp.prediction == "none" or fp.mode == "off":
+        return None, track
+    if fp.prediction == "scan":
+        if track is None:
+            raise ValueError("filter.prediction='scan' needs the tracker's memory: init_track(), then the track "
+                             "point_velocities() returned at the last step")
+        f = lambda o, s, t: tracker.scan_velocities(o, s.pose, t, fp, p)  # noqa: E731
+        in_axes = (0, 0, 0)
+    else:
+        f = lambda o, s, t: (oracle_velocities(s, o, p), t)  # noqa: E731
+        in_axes = (0, 0, None)
+    for _ in range(obs.ndim - 2):
+        f = jax.vmap(f, in_axes)
+    return f(obs, state, track)
+
+
+def dodge_threat(p: EnvParams, pose: jax.Array, obs: jax.Array, velocities: jax.Array):
+    """certify's threat for one environment's robots: (pose (N, 3), nearest obstacle point (N, 2), the
+    velocity of the body under it (N, 2))."""
+    return pose, perceived_points(obs, pose, p)[1], velocities[:, 2]
 
 
 def filter_actions(fp: FilterParams, p: EnvParams, pose, obs, a_rl, warm, velocities=None):
@@ -98,7 +117,7 @@ def filter_actions(fp: FilterParams, p: EnvParams, pose, obs, a_rl, warm, veloci
             if velocities is None:
                 a_safe, fallback = jax.vmap(lambda a, r: certify(a, r, fp))(a_safe, obs[:, : p.n_rays])
             else:  # the dodge: the nearest obstacle point and the velocity of the body under it
-                threat = (pose, obstacle.reshape(-1, 2), velocities[:, 2])
+                threat = (pose, obstacle.reshape(-1, 2), velocities[:, 2])  # dodge_threat, all robots at once
                 a_safe, fallback = jax.vmap(lambda a, r, t: certify(a, r, fp, t))(a_safe, obs[:, : p.n_rays], threat)
             delta = jnp.abs(a_safe - a_rl)
             info = {**info, "fallback": fallback, "delta": delta, "changed": jnp.max(delta, -1) > fp.changed_tol}
