@@ -9,7 +9,8 @@
 # Expected run time on the 2-core CPU of docs/ (AMD EPYC, ~40 training iterations/s per seed with the
 # paper's networks, 64 environments): stage 1 = 120k iterations ~ 50 min per seed, stage 2 = 60k ~ 25 min.
 # Seven trained agents x 2 stages x 3 seeds ~ 7 x 75 min x 3 ~ 26 h, plus evaluation (~1 h, and ~1 h more
-# for the eight more_obstacles evaluations of the prediction at the end, 390-460 s each as measured). With
+# for the ten more_obstacles evaluations of the prediction at the end, 390-460 s each as measured alone,
+# 830-850 s with three jobs sharing the cores). With
 # SEEDS=1 SCALE=0.25 JOBS=2 about 2 h, and ~35 min more for ours_fp (1,299 s + 771 s, two trainings sharing
 # the cores, on another 2-core machine): measured for docs/reproduction.md, the quarter-budget agents took
 # 18 (MADDPG) to 51 (ours) min each with 2-3 trainings sharing the cores, ~1 h 50 min in all.
@@ -82,6 +83,7 @@ for a in ours_stage2 ours_fp_stage2; do
     ev "$ROOT/$a" --protocol more_obstacles --filter $f --set filter.prediction=oracle
   done
   ev "$ROOT/$a" --protocol more_obstacles --filter certified --set filter.prediction=oracle --set filter.nmpc_prediction=false
+  ev "$ROOT/$a" --protocol more_obstacles --filter certified --set filter.prediction=scan  # the robot's own scans
 done
 ev "$ROOT/ours_fp_stage2" --protocol more_obstacles --filter certified
 ev "$ROOT/ours_fp_stage2" --protocol more_obstacles --filter paper
