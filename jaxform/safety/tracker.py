@@ -1,26 +1,27 @@
-"""filter.prediction: scan -- the velocities of the filter's points from the robot's own last two scans.
+"""filter.prediction: scan -- the velocities of the filter's points from the robot's own last k scans.
 
 Beyond the paper, like the oracle (`shield.oracle_velocities`), but from nothing a robot would not have
-on board: its pose (the paper assumes localisation) and its own observation, this step's and the last
-steps'. The memory, `Track`, is each robot's last scans' returns and its neighbours' last positions, in
-the world frame.
+on board: its pose (the paper assumes localisation) and its own observations, this step's and those of
+the last k = track_steps steps. The memory, `Track`, is each robot's last k scans' returns and its
+neighbours' last positions, in the world frame.
 
 - Neighbours: their perceived positions, differenced over one step.
 - The body under the nearest obstacle point: it comes closer at the rate its distance shrinks beyond
-  what the scan of k = track_steps steps ago explains,
+  what the scan of k steps ago explains,
 
       u = (min_j |x_t - h_j| - d_t) / (k dt),
 
   the distance from where the robot is now to the nearest of that scan's returns h_j, less the nearest
   range now. For a static surface both terms sample the same surface, so u is ~0 whatever the robot
   did; a body that moved u k dt towards the robot gives u. The samples differ: 40 rays are 9 degrees
-  apart, and on a 0.2 m cylinder 1.2 m away the nearest return can lie 2 cm behind the nearest point,
-  depending on where the rays fall (more at a box's corner). Over one step that is 0.2 m/s of noise,
-  as fast as the dynamic obstacles; over k steps it is k times less. In an episode's first k steps the
-  oldest scan is younger than k steps, so u reads slower than it is. The estimate is kept as a velocity along the ray,
-  towards the robot: the NMPC and the dodge predict the body coming straight on, the worst case at that
-  speed. Approaches slower than `track_deadband` (sampling noise) or faster than `track_max_speed` (the
-  nearest point jumped to another body) and bodies moving away count as standing still, as in the paper.
+  apart, and on a 0.2 m cylinder 1.2 m away the nearest return can lie 2 cm behind the nearest point
+  (by the geometry), depending on where the rays fall, more at a box's corner. Over one step that is
+  0.2 m/s of noise, as fast as the dynamic obstacles; over k steps it is k times less. In an episode's
+  first k steps the oldest scan is younger than k steps, so u reads slower than it is.
+- The estimate is sent as a velocity along the ray, towards the robot: the NMPC and the dodge predict
+  the body coming straight on (the scan does not resolve its motion across the ray). Approaches slower
+  than `track_deadband` (sampling noise) or faster than `track_max_speed` (the nearest point jumped to
+  another body), and bodies moving away, count as standing still, as in the paper.
 """
 
 from __future__ import annotations
