@@ -23,7 +23,7 @@ class FilterParams:
     solver: str = struct.field(pytree_node=False, default="fast")  # fast | exact | gated (nmpc.solve_batch)
     # none: the neighbours and the obstacle point held fixed over the horizon (the paper); oracle: moved at
     # constant velocity, with the velocities of the bodies they lie on from the simulator (shield.py);
-    # scan: the same, with velocities estimated from the robot's own last two observations (tracker.py)
+    # scan: the same, with velocities estimated from the robot's own last k observations (tracker.py)
     prediction: str = struct.field(pytree_node=False, default="none")
     # with prediction: the NMPC moves the points too (true), or only the certified check's dodge uses them (false)
     nmpc_prediction: bool = struct.field(pytree_node=False, default=True)

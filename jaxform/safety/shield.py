@@ -5,7 +5,7 @@ The filter reads no privileged information: the robot's own pose, its two neighb
 own lidar scan (the observation's d_obs, a_obs). The one exception is opt-in: `filter.prediction:
 oracle` (beyond the paper, its "oracle model to predict the future locations of nearby moving agents")
 also takes the velocities of the bodies under those points from the simulator (`oracle_velocities`).
-`filter.prediction: scan` estimates them from the robot's own last two observations instead
+`filter.prediction: scan` estimates them from the robot's own last k observations instead
 (tracker.py), with no privileged information.
 """
 
