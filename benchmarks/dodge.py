@@ -119,49 +119,21 @@ def step_cost(args):
 
 def tracker(args):
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
     from jaxform import env
-    from jaxform.env.observation import column, perceived_points
     from jaxform.safety import FilterParams
-    from jaxform.safety.shield import init_track, oracle_velocities, point_velocities
+    from jaxform.safety.closed_loop import approach_speeds
 
     settings = [(k, db) for k in (1, 3, 5, 8) for db in (0.05, 0.1)]
     fps = [FilterParams(mode="certified", prediction="scan", track_steps=k, track_deadband=db) for k, db in settings]
     scenes = {"8 cylinders": dict(n_static_min=8, n_static_max=8),
               "8 mixed static": dict(n_static_min=8, n_static_max=8, static_kinds=("cylinder", "box", "wall")),
               "4 dynamic": dict(n_dynamic_min=4, n_dynamic_max=4, dynamic_speed_max=0.3)}
-    envs, steps = 32, 150
     out = {}
     for name, kw in scenes.items():
         p = env.check_env_params(env.EnvParams(mode="single", max_steps=200, **kw))
-        lo, hi = env.action_bounds(p)
-
-        @jax.jit
-        def go(key, p=p, lo=lo, hi=hi):
-            k0, k1 = jax.random.split(key)
-            obs, s = jax.vmap(env.reset, (0, None))(jax.random.split(k0, envs), p)
-
-            def body(c, k):
-                obs, s, tracks = c
-                vels, tracks = zip(*(point_velocities(fp, p, s, obs, t) for fp, t in zip(fps, tracks)))
-                orc = jax.vmap(oracle_velocities, (0, 0, None))(s, obs, p)
-                q = jax.vmap(lambda o, x: perceived_points(o, x, p)[1])(obs, s.pose)
-                d = obs[..., column(p, "d_obs")]
-                ray = (q - s.pose[..., :2]) / d[..., None]
-                a = jax.random.uniform(k, (envs, p.n_robots, 2), minval=lo, maxval=hi)
-                obs2, s2, _, term, trunc, _ = jax.vmap(env.step, (0, 0, 0, None))(jax.random.split(k, envs), s, a, p)
-                done = term | trunc
-                tracks = [jax.tree.map(lambda f, t: jnp.where(done.reshape((-1,) + (1,) * (t.ndim - 1)), f, t),
-                                       init_track(fp, p, s2, obs2), t) for fp, t in zip(fps, tracks)]
-                est = jnp.stack([jnp.sum(-v[..., 2, :] * ray, -1) for v in vels])
-                return (obs2, s2, tracks), (est, jnp.sum(-orc[..., 2, :] * ray, -1), jnp.sum(orc[..., 2, :] ** 2, -1) > 1e-4, d)
-            return jax.lax.scan(body, (obs, s, [init_track(fp, p, s, obs) for fp in fps]), jax.random.split(k1, steps))[1]
-
-        est, true, moving, d = (np.asarray(x)[1:] for x in go(jax.random.PRNGKey(0)))
-        est = np.moveaxis(est, 1, 0).reshape(len(fps), -1)
-        true, moving, d = true.ravel(), moving.ravel(), d.ravel()
+        est, true, moving, d = approach_speeds(jax.random.PRNGKey(0), p, fps, 32, 150)
         still, coming = ~moving & (d < 1.0), moving & (d < 1.0) & (true > 0.1)
         for j, (k, db) in enumerate(settings):
             row = out.setdefault((k, db), {"track_steps": k, "track_deadband": db})

@@ -29,7 +29,7 @@ from . import buffer as rb
 from . import config as cfg_mod
 from . import env
 from .agents import maddpg, masac
-from .safety.shield import filter_actions, init_track, point_velocities
+from .safety.shield import filter_actions, init_track, point_velocities, restart_track
 from .train_config import TrainConfig
 
 
@@ -121,9 +121,7 @@ def make_iteration(sections):
                    "filter_overflow": jnp.mean(finfo["overflow"]), **losses}  # gated solver: engaged, no exact slot
         e = jax.tree.map(lambda x: jnp.where(done, 0.0, x), e)
         warm = jnp.where(done[:, None, None, None], 0.0, warm)
-        if track is not None:  # a new episode's first scan: nothing to compare it with
-            track = jax.tree.map(lambda fresh, t: jnp.where(done.reshape(done.shape + (1,) * (t.ndim - 1)), fresh, t),
-                                 init_track(fp, p, env_state, obs2), track)
+        track = restart_track(fp, p, track, done, env_state, obs2)
         ts = TrainState(learner, buf, env_state, obs2, warm, track, e, key, ts.iteration + 1)
         return ts, metrics
 

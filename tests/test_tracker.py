@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from jaxform import config, env, train
-from jaxform.env.observation import column, observe, perceived_points, scan
+from jaxform.env.observation import observe, scan
 from jaxform.safety import FilterParams
-from jaxform.safety.closed_loop import run
+from jaxform.safety.closed_loop import approach_speeds, run
 from jaxform.safety.shield import init_track, oracle_velocities, point_velocities
 from jaxform.safety.tracker import returns
 
@@ -71,45 +71,13 @@ def test_neighbour_velocities_are_their_displacements(state_factory):
     np.testing.assert_allclose(vel[1:, :, :2], want, atol=1e-4)
 
 
-def random_steps(p, fps, envs=16, steps=100):
-    """Random actions in random scenes: each tracker's (one per FilterParams in fps, on the same steps)
-    and the oracle's approach speeds along the ray to the nearest obstacle point, whether that body
-    moves, and its distance (flattened)."""
-    lo, hi = env.action_bounds(p)
-
-    @jax.jit
-    def go(key):
-        k0, k1 = jax.random.split(key)
-        obs, s = jax.vmap(env.reset, (0, None))(jax.random.split(k0, envs), p)
-
-        def body(c, k):
-            obs, s, tracks = c
-            vels, tracks = zip(*(point_velocities(fp, p, s, obs, t) for fp, t in zip(fps, tracks)))
-            orc = jax.vmap(oracle_velocities, (0, 0, None))(s, obs, p)
-            q = jax.vmap(lambda o, x: perceived_points(o, x, p)[1])(obs, s.pose)
-            d = obs[..., column(p, "d_obs")]
-            ray = (q - s.pose[..., :2]) / d[..., None]
-            a = jax.random.uniform(k, (envs, p.n_robots, 2), minval=lo, maxval=hi)
-            obs2, s2, _, term, trunc, _ = jax.vmap(env.step, (0, 0, 0, None))(jax.random.split(k, envs), s, a, p)
-            done = term | trunc
-            tracks = [jax.tree.map(lambda f, t: jnp.where(done.reshape((-1,) + (1,) * (t.ndim - 1)), f, t),
-                                   init_track(fp, p, s2, obs2), t) for fp, t in zip(fps, tracks)]
-            est = [jnp.sum(-v[..., 2, :] * ray, -1) for v in vels]
-            return (obs2, s2, tracks), (est, jnp.sum(-orc[..., 2, :] * ray, -1), jnp.sum(orc[..., 2, :] ** 2, -1) > 1e-4, d)
-        tracks = [init_track(fp, p, s, obs) for fp in fps]
-        return jax.lax.scan(body, (obs, s, tracks), jax.random.split(k1, steps))[1]
-
-    est, *rest = go(jax.random.PRNGKey(0))
-    flat = lambda x: np.asarray(x)[1:].ravel()  # noqa: E731
-    return [flat(e) for e in est], *(flat(x) for x in rest)
-
-
 def test_static_scenes_rarely_look_like_they_move():
     """8 static obstacles of every kind, random actions: few near returns read as approaching. (One-step
     differences read 15% of them so, from where the 9-degree rays fall; docs/safety.md.)"""
     p = env.check_env_params(env.EnvParams(mode="single", n_static_min=8, n_static_max=8, max_steps=200,
                                            static_kinds=("cylinder", "box", "wall")))
-    (est, one_step), _, moving, d = random_steps(p, [SCAN, SCAN.replace(track_steps=1, track_deadband=0.05)])
+    (est, one_step), _, moving, d = approach_speeds(jax.random.PRNGKey(0), p, [SCAN, SCAN.replace(track_steps=1, track_deadband=0.05)],
+                                                     16, 100)
     near = (d < 1.0) & ~moving
     assert near.sum() > 2000
     assert np.mean(est[near] > 0) < 0.02
@@ -118,7 +86,7 @@ def test_static_scenes_rarely_look_like_they_move():
 
 def test_approaching_dynamic_obstacles_are_detected():
     p = env.check_env_params(env.EnvParams(mode="single", n_dynamic_min=4, n_dynamic_max=4, max_steps=200))
-    (est,), true, moving, d = random_steps(p, [SCAN], envs=32)
+    (est,), true, moving, d = approach_speeds(jax.random.PRNGKey(0), p, [SCAN], 32, 100)
     coming = moving & (d < 1.0) & (true > 0.1)
     assert coming.sum() > 150
     assert np.mean(est[coming] > 0) > 0.9

@@ -2,7 +2,8 @@
 
 Used by the safety test and benchmark: E environments in one scanned program, every robot's
 proposal passed through `certify` (the guarantee does not depend on the NMPC before it), with the dodge
-when fp.prediction is set (oracle or scan).
+when fp.prediction is set (oracle or scan). `approach_speeds` measures the scan tracker against the
+oracle under random actions (tests/test_tracker.py, benchmarks/dodge.py).
 """
 
 from __future__ import annotations
@@ -11,10 +12,10 @@ import jax
 import jax.numpy as jnp
 
 from .. import env
-from ..env.observation import column
+from ..env.observation import column, perceived_points
 from .certify import certify
 from .params import FilterParams
-from .shield import dodge_threat, init_track, point_velocities
+from .shield import dodge_threat, init_track, oracle_velocities, point_velocities, restart_track
 
 
 def proposals(kind: str, p: env.EnvParams):
@@ -53,8 +54,7 @@ def run(key, p: env.EnvParams, fp: FilterParams, kind: str, n_envs: int, n_steps
             a, _ = jax.vmap(lambda ai, r: certify(ai, r, fp))(a, obs[:, : p.n_rays])
         obs2, state2, _, term, trunc, info = env.step(k_s, state, a, p)
         done = term | trunc
-        if track is not None:  # a new episode's first scan: nothing to compare it with
-            track = jax.tree.map(lambda fresh, t: jnp.where(done, fresh, t), init_track(fp, p, state2, obs2), track)
+        track = restart_track(fp, p, track, done, state2, obs2)
         hit = info["collision_wall"] | info["collision_obstacle"] | info["collision_robot"]
         return obs2, state2, track, {"wall": jnp.any(info["collision_wall"]), "obstacle": jnp.any(info["collision_obstacle"]),
                                      "robot": jnp.any(info["collision_robot"]), "done": done,
@@ -67,3 +67,35 @@ def run(key, p: env.EnvParams, fp: FilterParams, kind: str, n_envs: int, n_steps
 
     _, out = jax.lax.scan(body, (obs, state, init_track(fp, p, state, obs)), jax.random.split(k_run, n_steps))
     return out
+
+
+def approach_speeds(key, p: env.EnvParams, fps, n_envs: int, n_steps: int):
+    """Random actions, unfiltered, in E environments: each tracker's (one per FilterParams in fps, on
+    the same steps) and the oracle's approach speed along the ray to each robot's nearest obstacle
+    point, whether the body under it moves, and its distance. Returns numpy (F, M), (M,), (M,), (M,)
+    over the M = (T - 1) E N robot-steps after the first (which has nothing to compare with)."""
+    import numpy as np
+
+    lo, hi = env.action_bounds(p)
+
+    @jax.jit
+    def go(key):
+        k0, k1 = jax.random.split(key)
+        obs, s = jax.vmap(env.reset, (0, None))(jax.random.split(k0, n_envs), p)
+
+        def body(c, k):
+            obs, s, tracks = c
+            vels, tracks = zip(*(point_velocities(fp, p, s, obs, t) for fp, t in zip(fps, tracks)))
+            orc = jax.vmap(oracle_velocities, (0, 0, None))(s, obs, p)  # (E, N, 3, 2)
+            q = jax.vmap(lambda o, x: perceived_points(o, x, p)[1])(obs, s.pose)  # (E, N, 2)
+            d = obs[..., column(p, "d_obs")]  # (E, N)
+            ray = (q - s.pose[..., :2]) / d[..., None]
+            a = jax.random.uniform(k, (n_envs, p.n_robots, 2), minval=lo, maxval=hi)
+            obs2, s2, _, term, trunc, _ = jax.vmap(env.step, (0, 0, 0, None))(jax.random.split(k, n_envs), s, a, p)
+            tracks = [restart_track(fp, p, t, term | trunc, s2, obs2) for fp, t in zip(fps, tracks)]
+            est = jnp.stack([jnp.sum(-v[..., 2, :] * ray, -1) for v in vels])  # (F, E, N)
+            return (obs2, s2, tracks), (est, jnp.sum(-orc[..., 2, :] * ray, -1), jnp.sum(orc[..., 2, :] ** 2, -1) > 1e-4, d)
+        return jax.lax.scan(body, (obs, s, [init_track(fp, p, s, obs) for fp in fps]), jax.random.split(k1, n_steps))[1]
+
+    est, true, moving, d = (np.asarray(x)[1:] for x in go(key))
+    return np.moveaxis(est, 1, 0).reshape(len(fps), -1), true.ravel(), moving.ravel(), d.ravel()

@@ -62,6 +62,15 @@ def init_track(fp: FilterParams, p: EnvParams, state: EnvState, obs: jax.Array):
     return f(obs, state.pose)
 
 
+def restart_track(fp: FilterParams, p: EnvParams, track, done: jax.Array, state: EnvState, obs: jax.Array):
+    """`track` with a fresh memory (`init_track` of state, obs) wherever done (*B,): an auto-reset
+    episode's first scan has nothing to compare with. None stays None."""
+    if track is None:
+        return None
+    fresh = init_track(fp, p, state, obs)
+    return jax.tree.map(lambda f, t: jnp.where(done.reshape(done.shape + (1,) * (t.ndim - done.ndim)), f, t), fresh, track)
+
+
 def point_velocities(fp: FilterParams, p: EnvParams, state: EnvState, obs: jax.Array, track=None):
     """What `filter_actions` needs for `fp.prediction`, and the tracker's memory for the next step:
     (None, track) with the points held fixed (the paper); the oracle's or the tracker's (*B, N, 3, 2)
