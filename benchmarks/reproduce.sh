@@ -11,9 +11,11 @@
 # Seven trained agents x 2 stages x 3 seeds ~ 7 x 75 min x 3 ~ 26 h, plus evaluation (~1 h, and ~1 h more
 # for the ten more_obstacles evaluations of the prediction at the end, 390-460 s each as measured alone,
 # 830-850 s with three jobs sharing the cores). With
-# SEEDS=1 SCALE=0.25 JOBS=2 about 2 h, and ~35 min more for ours_fp (1,299 s + 771 s, two trainings sharing
-# the cores, on another 2-core machine): measured for docs/reproduction.md, the quarter-budget agents took
-# 18 (MADDPG) to 51 (ours) min each with 2-3 trainings sharing the cores, ~1 h 50 min in all.
+# SEEDS=1 SCALE=0.25 JOBS=2 about 2 h, ~35 min more for ours_fp (1,299 s + 771 s, two trainings sharing
+# the cores, on another 2-core machine) and ~40 min for ours_ft's stage 2 (2,423 s with two other
+# trainings sharing the cores, on the Intel Xeon of the notes' fine-tune). Measured for
+# docs/reproduction.md, the quarter-budget agents took 18 (MADDPG) to 51 (ours) min each with 2-3
+# trainings sharing the cores, ~1 h 50 min in all.
 # On a GPU the seeds vmap at little extra cost.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -56,6 +58,11 @@ for spec in "${AGENTS[@]}"; do
   fi
 done
 wait
+# Beyond the paper: the formation's shaping in stage 2 only, from our unshaped stage 1 (the notes,
+# "Formation shaping": at SCALE=0.25 it gained on success and formation error at once).
+[ -d "$ROOT/ours_ft_stage2/checkpoints" ] || python -m jaxform.train --config configs/paper_stage2.yaml \
+  --set train.out="$ROOT" --set train.name=ours_ft_stage2 --set train.seeds="$SEEDS" --set train.iterations="$I2" \
+  --set train.init_from="$ROOT/ours_stage1" --set env.w_formation_progress=1000
 
 ev() { python -m jaxform.evaluate "$@"; }
 for p in goal goal_obstacles spath; do
@@ -69,7 +76,9 @@ for p in goal goal_obstacles spath; do
   ev "$ROOT/masac_filter_stage2" --protocol $p --filter paper
   ev "$ROOT/maddpg_filter_stage2" --protocol $p --filter paper
   ev dmpc --config configs/paper_stage1.yaml --set train.out="$ROOT" --protocol $p --filter off
+  ev "$ROOT/ours_ft_stage2" --protocol $p --filter paper
 done
+python benchmarks/eval_summary.py "$ROOT/ours_stage2" "$ROOT/ours_ft_stage2" "$ROOT/ours_fp_stage2" --name formation_finetune
 # Our other tables with the certified check and with the paper's filter (the report shows both); GIFs of
 # the five configurations (and, above, of an S-path) come from the certified evaluation.
 for p in configs configs_obstacles more_obstacles generalisation; do

@@ -97,7 +97,7 @@ def pct(x) -> str:
     return f"{100 * x:.1f}%"
 
 
-def _sims_cells(res_goal, res_obst, res_path):
+def sims_cells(res_goal, res_obst, res_path):
     cells = []
     for r in (res_goal, res_obst):
         if r is None:
@@ -134,7 +134,7 @@ def sims_table(root: str) -> list:
     for label, agent, filt in SIMS_ROWS:
         if agent in OPTIONAL_AGENTS and agent_dir(root, agent) is None:
             continue
-        ours = _sims_cells(*(load_eval(root, agent, p, filt) for p in ("goal", "goal_obstacles", "spath")))
+        ours = sims_cells(*(load_eval(root, agent, p, filt) for p in ("goal", "goal_obstacles", "spath")))
         paper = PAPER_SIMS[label.split(",")[0]]
         ref = [f"{v}%" for v in paper[0]] + [f"{v}%" for v in paper[1]] + [f"{paper[2][0]}%", str(paper[2][1]),
                                                                           str(paper[2][2]), str(paper[2][3])]

@@ -244,3 +244,37 @@ def test_report_on_a_fake_run_directory(tmp_path):
     assert "## Table gener" in text and text.split("## Table gener")[1].split("##")[0].count("not run") == 1
     assert (tmp_path / "docs" / "figures" / "repro_curves_stage1.png").exists()
     assert report.main(["--root", str(tmp_path / "missing")]) == 2
+
+
+def test_eval_summary_on_a_fake_run_directory(tmp_path, capsys):
+    """benchmarks/eval_summary.py: the sims cells and the stuck share of each run, "not run" where an
+    evaluation is missing, and the records written with the machine and the command."""
+    import os
+    import sys
+
+    from jaxform import train
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
+    import eval_summary
+
+    case = evaluate.cases("goal", P, 4)[0]
+    rec = {"outcome": np.array([1, 1, 2, 3]), "length": np.array([100, 300, 50, 500]), "goals": np.zeros(4, int),
+           "target_timeouts": np.zeros(4, int), "stuck": np.array([False, False, False, True]),
+           "hit": np.array([0, 0, 2, 0]), "formation_error": np.array([0.2, 0.4, 1.0, 0.6]),
+           "interventions": np.zeros(4), "min_clearance": np.array([0.3, 0.2, 0.1, 0.5]), "return": np.zeros(4)}
+    row = evaluate.summarise(case, rec)
+    run = tmp_path / "ft_stage2"
+    (run / "eval").mkdir(parents=True)
+    (run / "config.yaml").write_text("env:\n  w_formation_progress: 1000.0\n")
+    (run / "eval" / "goal_paper.json").write_text(json.dumps({"rows": [row]}))
+    with open(run / "metrics_seed0.csv", "w") as f:
+        f.write(",".join(train.COLUMNS) + "\n" + ",".join(["2000"] * len(train.COLUMNS)) + "\n")
+    path = eval_summary.main([str(run), "--name", str(tmp_path / "summary")])
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith(f"| {run} |"))
+    assert "| 1000 | 2k it, 2000 s | 50.0% / 25.0% / 25.0% | not run / not run / not run |" in line
+    assert line.endswith("| 25.0%, not run | 0.55, not run |")
+    doc = json.load(open(path))
+    assert doc["records"][0]["rows"]["goal"]["success"] == 0.5 and doc["records"][0]["rows"]["spath"] is None
+    assert doc["machine"]["jax"] and doc["command"].startswith("python")
+    with pytest.raises(SystemExit, match="no config.yaml"):
+        eval_summary.main([str(tmp_path / "missing")])
