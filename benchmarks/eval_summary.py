@@ -14,7 +14,6 @@ a missing evaluation reads "not run".
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
@@ -29,21 +28,16 @@ HEADER = ("run", "w_formation_progress", "training", "goal: success / coll / tim
           "formation error, single goal (m)")
 
 
-def _load(path: str):
-    if not os.path.exists(path):
-        return None
-    with open(path) as f:
-        return json.load(f)
-
-
 def summarise(run: str, filt: str) -> dict:
-    from jaxform.report import sims_cells, training_summary
+    from jaxform.env import EnvParams
+    from jaxform.report import read_eval, sims_cells, training_summary
 
-    res = {p: _load(os.path.join(run, "eval", f"{p}_{filt}.json")) for p in PROTOCOLS}
+    res = {p: read_eval(run, p, filt) for p in PROTOCOLS}
     with open(os.path.join(run, "config.yaml")) as f:
         env = yaml.safe_load(f).get("env", {})
+    shaping = ("w_progress", "w_formation_progress", "w_formation")  # a key the config omits has its default
     return {"run": run, "filter": filt, "training": training_summary(run),
-            "shaping": {k: env.get(k, 0.0) for k in ("w_progress", "w_formation_progress", "w_formation")},
+            "shaping": {k: env.get(k, getattr(EnvParams(), k)) for k in shaping},
             "cells": sims_cells(*res.values()),
             "rows": {p: (r["rows"][0] if r else None) for p, r in res.items()}}
 

@@ -68,15 +68,20 @@ def agent_dir(root: str, agent: str) -> Optional[str]:
     return None
 
 
-def load_eval(root: str, agent: str, protocol: str, filt: str) -> Optional[dict]:
-    d = agent_dir(root, agent)
-    path = d and os.path.join(d, "eval", f"{protocol}_{filt}.json")
-    if not path or not os.path.exists(path):
+def read_eval(run: str, protocol: str, filt: str) -> Optional[dict]:
+    """`run/eval/<protocol>_<filt>.json` as written by `jaxform.evaluate`, with its path; None if absent."""
+    path = os.path.join(run, "eval", f"{protocol}_{filt}.json")
+    if not os.path.exists(path):
         return None
     with open(path) as f:
         res = json.load(f)
     res["path"] = path
     return res
+
+
+def load_eval(root: str, agent: str, protocol: str, filt: str) -> Optional[dict]:
+    d = agent_dir(root, agent)
+    return read_eval(d, protocol, filt) if d else None
 
 
 def training_summary(run: str) -> Optional[dict]:

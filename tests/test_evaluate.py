@@ -195,17 +195,23 @@ def test_cli_writes_json_and_markdown(tmp_path, capsys):
     assert "n_robots" in capsys.readouterr().err
 
 
-def test_report_on_a_fake_run_directory(tmp_path):
-    from jaxform import report, train
-
-    root = tmp_path / "repro"
+def _four_scored_episodes() -> dict:
+    """One goal-protocol row from four episodes: 2 successes, 1 collision (an obstacle and a robot), 1
+    stuck timeout."""
     case = evaluate.cases("goal", P, 4)[0]
     rec = {"outcome": np.array([1, 1, 2, 3]), "length": np.array([100, 300, 50, 500]), "goals": np.zeros(4, int),
            "target_timeouts": np.zeros(4, int), "stuck": np.array([False, False, False, True]),
            "hit": np.array([0, 0, 6, 0]),  # the collision touched an obstacle and a robot
            "formation_error": np.array([0.2, 0.4, 1.0, 0.6]), "interventions": np.zeros(4),
            "min_clearance": np.array([0.3, 0.2, 0.1, 0.5]), "return": np.array([1.0, 2.0, -3.0, 4.0])}
-    row = evaluate.summarise(case, rec)
+    return evaluate.summarise(case, rec)
+
+
+def test_report_on_a_fake_run_directory(tmp_path):
+    from jaxform import report, train
+
+    root = tmp_path / "repro"
+    row = _four_scored_episodes()
     assert row["success"] == 0.5 and row["collision"] == 0.25 and row["timeout"] == 0.25
     assert (row["collision_wall"], row["collision_obstacle"], row["collision_robot"]) == (0.0, 0.25, 0.25)
     assert row["time_s"] == pytest.approx(20.0) and row["formation_error_m"] == pytest.approx(0.55)
@@ -257,12 +263,7 @@ def test_eval_summary_on_a_fake_run_directory(tmp_path, capsys):
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
     import eval_summary
 
-    case = evaluate.cases("goal", P, 4)[0]
-    rec = {"outcome": np.array([1, 1, 2, 3]), "length": np.array([100, 300, 50, 500]), "goals": np.zeros(4, int),
-           "target_timeouts": np.zeros(4, int), "stuck": np.array([False, False, False, True]),
-           "hit": np.array([0, 0, 2, 0]), "formation_error": np.array([0.2, 0.4, 1.0, 0.6]),
-           "interventions": np.zeros(4), "min_clearance": np.array([0.3, 0.2, 0.1, 0.5]), "return": np.zeros(4)}
-    row = evaluate.summarise(case, rec)
+    row = _four_scored_episodes()
     run = tmp_path / "ft_stage2"
     (run / "eval").mkdir(parents=True)
     (run / "config.yaml").write_text("env:\n  w_formation_progress: 1000.0\n")
