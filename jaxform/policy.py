@@ -32,18 +32,20 @@ def load_params(run_dir: str, seed: int = 0, checkpoint: int | None = None):
     from . import train
 
     sections = train.load_sections(run_dir)
-    like = train.init_seeds(sections)
     if checkpoint is None:
         path = train.latest_checkpoint(run_dir)
         if path is None:
             raise FileNotFoundError(f"no checkpoint in {run_dir}")
-        actors = train.restore(path, like).learner.actor
+        # The learner alone: neither the replay buffers (GBs at the paper's budget) nor the environments
+        # are read or built.
+        actors = train.restore_learner(path, sections).actor
     else:
         path = os.path.join(train.policy_dir(run_dir), str(checkpoint))
         if not os.path.isdir(path):
             raise FileNotFoundError(f"no policy saved at iteration {checkpoint} in {run_dir}")
+        like = jax.eval_shape(lambda: train.init_seeds(sections)).learner.actor  # shapes only
         with ocp.StandardCheckpointer() as ck:
-            actors = ck.restore(path, jax.tree.map(ocp.utils.to_shape_dtype_struct, like.learner.actor))
+            actors = ck.restore(path, like)
     return jax.tree.map(lambda x: x[seed], actors), sections
 
 

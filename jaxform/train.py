@@ -257,7 +257,9 @@ def load_sections(run_dir: str):
 def init_seeds(sections) -> TrainState:
     tc = sections["train"]
     keys = jax.random.split(jax.random.PRNGKey(tc.seed), tc.seeds)
-    return jax.vmap(lambda k: init_state(k, sections))(keys)
+    # Compiled: run op by op, the resets' rejection sampling and the networks' inits took ~25 s on a
+    # 2-core CPU, against ~7 s to compile them as one program.
+    return jax.jit(jax.vmap(lambda k: init_state(k, sections)))(keys)
 
 
 def train(sections, run_dir: str, resume: bool = False, progress: bool = True, log_every: int = 0) -> TrainState:
@@ -289,7 +291,7 @@ def train(sections, run_dir: str, resume: bool = False, progress: bool = True, l
         it = int(it)
         last["episodes"] += float(np.sum(episodes))
         last["goals"] += float(np.sum(goals))
-        if progress and (it % max(tc.segment // 5, 1) == 0):
+        if it % max(tc.segment // 5, 1) == 0:
             now = time.perf_counter()
             rate = (it - last["it"]) * tc.envs * tc.seeds / max(now - last["t"], 1e-9)
             g = last["goals"] / max(last["episodes"], 1.0)
@@ -298,7 +300,9 @@ def train(sections, run_dir: str, resume: bool = False, progress: bool = True, l
             print(f"\r[{bar:30s}] {it}/{tc.iterations} it  {rate:,.0f} env-steps/s  goals/episode {g:.2f}",
                   end="", flush=True)
 
-    segment = make_segment(sections, on_progress)
+    # Without the progress bar the compiled segment makes no host call (and the persistent compilation
+    # cache can keep it: XLA programs with host callbacks are never written to it).
+    segment = make_segment(sections, on_progress if progress else None)
     log_every = log_every or max(tc.segment // 5, 1)
     while int(np.asarray(ts.iteration)[0]) < tc.iterations:
         start = int(np.asarray(ts.iteration)[0])

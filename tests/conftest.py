@@ -1,3 +1,5 @@
+import shutil
+
 import jax
 import jax.numpy as jnp
 import pytest
@@ -7,6 +9,19 @@ from jaxform.env.formation import reset_state
 
 
 _reset = jax.jit(reset_state, static_argnums=1)
+
+
+def pytest_configure(config):
+    # Compiling dominates this suite on a 2-core CPU. A persistent compilation cache, shared by the
+    # xdist workers, lets a program compiled once be loaded by every later test (and worker) that
+    # builds the same one: each train() call of a fixture, say, builds its segment anew. The main
+    # process empties it first (before any worker starts), so that every run is timed cold, as in CI,
+    # and the cache holds one run's programs only.
+    cache = config.rootpath / ".pytest_cache" / "jax-compilation"
+    if not hasattr(config, "workerinput"):
+        shutil.rmtree(cache, ignore_errors=True)
+    jax.config.update("jax_compilation_cache_dir", str(cache))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
 def make_state(p: env.EnvParams, pose, target=(3.0, 3.0), circles=(), segments=(), dynamic=(), d_ref=1.0,

@@ -10,6 +10,9 @@ from jaxform.env import column
 from jaxform.env.observation import observe, scan
 
 P3 = env.EnvParams(n_robots=3, n_static_max=2, n_dynamic_max=1, static_kinds=("cylinder", "wall"))
+# Compiled once and shared by the tests (run op by op, one step took ~25 s on a 2-core CPU). The params
+# are traced, so that params differing only in their leaves (max_steps, weights) share one program.
+step = jax.jit(env.step)
 
 
 def tri(d=1.0, cx=0.0, cy=0.0):
@@ -30,7 +33,7 @@ def test_unicycle_euler_step():
 def test_step_clips_and_reports(state_factory):
     s = state_factory(P3, tri())
     a = jnp.array([[2.0, -3.0], [-1.0, 0.1], [0.2, 0.3]])
-    _, s2, _, _, _, info = jax.jit(env.step, static_argnums=3)(jax.random.PRNGKey(0), s, a, P3)
+    _, s2, _, _, _, info = step(jax.random.PRNGKey(0), s, a, P3)
     np.testing.assert_array_equal(np.asarray(info["clipped"]), [[True, True], [True, False], [False, False]])
     np.testing.assert_allclose(np.asarray(s2.prev_action), [[0.75, -0.75], [0.0, 0.1], [0.2, 0.3]], atol=1e-7)
     np.testing.assert_allclose(np.asarray(s2.pose[0, :2]), np.asarray(s.pose[0, :2]) + [0.075, 0.0], atol=1e-6)
@@ -40,7 +43,7 @@ def test_observation_columns_by_hand(state_factory):
     pose = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 2.0, np.pi / 2]])
     s = state_factory(P3, pose, target=(0.0, -3.0), circles=[(-1.0, 0.0, 0.2)], d_ref=1.25,
                       prev_action=[[0.1, -0.2], [0.0, 0.0], [0.0, 0.0]])
-    obs, d_obs = observe(s, P3, scan(s, P3))
+    obs, d_obs = jax.jit(lambda s: observe(s, P3, scan(s, P3)))(s)
     o = np.asarray(obs[0])
     c = lambda name: o[column(P3, name)]  # noqa: E731
     # robot 0: neighbours are robot 2 (i-1) at (0, 2) and robot 1 (i+1) at (1, 0).
@@ -71,7 +74,7 @@ def test_reward_terms_by_hand(state_factory):
     s = state_factory(p, pose, target=(2.0, 0.0), circles=[(pose[0, 0], pose[0, 1] + 0.4, 0.1)], d_ref=1.0)
     zero = jnp.zeros((3, 2))
     rl = jnp.array([[0.5, 0.0], [0.0, 0.0], [0.0, 0.5]])
-    _, s2, reward, term, trunc, info = env.step(jax.random.PRNGKey(0), s, zero, p, action_rl=rl)
+    _, s2, reward, term, trunc, info = step(jax.random.PRNGKey(0), s, zero, p, action_rl=rl)
     xy = np.asarray(s2.pose[:, :2])
     d = lambda i, j: np.linalg.norm(xy[i] - xy[j])  # noqa: E731
     dev = np.array([[abs(d(0, 2) - 1), abs(d(0, 1) - 1)], [abs(d(1, 0) - 1), abs(d(1, 2) - 1)],
@@ -103,7 +106,7 @@ def test_collision_detection_by_kind(state_factory, kind):
     else:
         kw["dynamic"] = [(pose[0, 0] + 0.44, pose[0, 1], 0.2, -1.0, 0.0)]  # surface 0.24 m, then 0.14 m
     s = state_factory(P3, pose, **kw)
-    _, s2, reward, term, _, info = env.step(jax.random.PRNGKey(0), s, jnp.zeros((3, 2)), P3)
+    _, s2, reward, term, _, info = step(jax.random.PRNGKey(0), s, jnp.zeros((3, 2)), P3)
     flag = "obstacle" if kind == "dynamic" else kind
     assert bool(info[f"collision_{flag}"][0])
     for other in {"wall", "obstacle", "robot"} - {flag}:
@@ -125,7 +128,6 @@ def test_clearance_values(state_factory):
 
 def test_stuck_terminates_after_30_steps(state_factory):
     s = state_factory(P3, tri(1.0))
-    step = jax.jit(env.step, static_argnums=3)
     for t in range(30):
         _, s, reward, term, _, info = step(jax.random.PRNGKey(t), s, jnp.zeros((3, 2)), P3)
         assert bool(term) == (t == 29)
@@ -143,10 +145,10 @@ def test_goal_modes(state_factory):
     pose = tri(1.0)
     target = (0.1, 0.0)  # the centroid is at the origin: goal reached on the first step
     single = P3.replace(mode="single")
-    _, _, r, term, _, info = env.step(jax.random.PRNGKey(0), state_factory(single, pose, target=target),
+    _, _, r, term, _, info = step(jax.random.PRNGKey(0), state_factory(single, pose, target=target),
                                       jnp.zeros((3, 2)), single)
     assert bool(info["goal_reached"]) and bool(term) and float(r[0]) == 600.0
-    _, s2, r, term, _, info = env.step(jax.random.PRNGKey(0), state_factory(P3, pose, target=target),
+    _, s2, r, term, _, info = step(jax.random.PRNGKey(0), state_factory(P3, pose, target=target),
                                        jnp.zeros((3, 2)), P3)
     assert bool(info["goal_reached"]) and not bool(term) and int(s2.goals) == 1
     assert np.linalg.norm(np.asarray(s2.target)) >= P3.min_goal_dist  # respawned away from the centroid
@@ -156,7 +158,6 @@ def test_path_mode_advances_and_times_out(state_factory):
     p = P3.replace(mode="path", path_len=3, target_steps=5, max_steps=100)
     s = state_factory(p, tri(1.0))
     s = s.replace(targets=jnp.array([[0.05, 0.0], [3.0, 3.0], [-3.0, 3.0]]))
-    step = jax.jit(env.step, static_argnums=3)
     slow = jnp.tile(jnp.array([[0.2, 0.0]]), (3, 1))  # moving, so never stuck
     _, s, _, term, _, info = step(jax.random.PRNGKey(0), s, jnp.zeros((3, 2)), p)
     assert bool(info["goal_reached"]) and int(s.target_idx) == 1 and not bool(term)
@@ -172,13 +173,13 @@ def test_truncation_at_step_limit(state_factory):
     p = P3.replace(max_steps=3)
     s = state_factory(p, tri(1.0))
     for t in range(3):
-        _, s, _, term, trunc, _ = env.step(jax.random.PRNGKey(t), s, jnp.full((3, 2), 0.2), p)
+        _, s, _, term, trunc, _ = step(jax.random.PRNGKey(t), s, jnp.full((3, 2), 0.2, jnp.float32), p)
     assert bool(trunc) and not bool(term)
 
 
 def test_dynamic_obstacles_bounce_off_walls(state_factory):
     s = state_factory(P3, tri(1.0), dynamic=[(4.78, 0.0, 0.2, 0.3, 0.0)])
-    _, s2, *_ = env.step(jax.random.PRNGKey(0), s, jnp.full((3, 2), 0.2), P3)
+    _, s2, *_ = step(jax.random.PRNGKey(0), s, jnp.full((3, 2), 0.2, jnp.float32), P3)
     assert float(s2.obstacles.dyn_vel[0, 0]) == pytest.approx(-0.3)
     assert float(s2.obstacles.dyn_pos[0, 0]) <= 4.8 + 1e-6
 
@@ -188,7 +189,7 @@ def test_finite_for_degenerate_states(state_factory):
     s = state_factory(P3, pose, target=(0.0, 0.0), circles=[(0.0, 0.0, 0.2)])
     grad = jax.jit(jax.grad(lambda pz: jnp.sum(observe(s.replace(pose=pz), P3, scan(s.replace(pose=pz), P3))[0])))(s.pose)
     assert np.all(np.isfinite(np.asarray(grad)))
-    obs, s2, r, term, trunc, info = jax.jit(env.step, static_argnums=3)(jax.random.PRNGKey(0), s, jnp.zeros((3, 2)), P3)
+    obs, s2, r, term, trunc, info = step(jax.random.PRNGKey(0), s, jnp.zeros((3, 2)), P3)
     for leaf in jax.tree.leaves((obs, r, info)):
         assert np.all(np.isfinite(np.asarray(leaf, np.float64)))
     assert bool(term)
@@ -216,7 +217,7 @@ def test_params_are_vmappable_leaves():
     p = env.EnvParams(mode="path")
     ids = jnp.arange(8)
     batch = jax.vmap(lambda i: p.replace(path_id=i))(ids)
-    _, s = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 8), batch)
+    _, s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 8), batch)
     paths = np.asarray(s.targets).reshape(8, -1)
     assert len({tuple(np.round(f, 3)) for f in paths}) == 8
 
@@ -251,13 +252,13 @@ def test_progress_term_is_the_centroids_progress_by_hand(state_factory):
     pose[:, 2] = 0.0  # all facing +x, towards the target
     s = state_factory(p, pose, target=(3.0, 0.0), d_ref=1.0)
     a = jnp.array([[0.6, 0.0], [0.3, 0.0], [0.0, 0.0]])
-    _, s2, reward, _, _, info = env.step(jax.random.PRNGKey(0), s, a, p)
+    _, s2, reward, _, _, info = step(jax.random.PRNGKey(0), s, a, p)
     before = np.linalg.norm(pose[:, :2].mean(0) - [3.0, 0.0])
     after = np.linalg.norm(np.asarray(s2.pose[:, :2]).mean(0) - [3.0, 0.0])
     # The centroid moves (0.06 + 0.03) / 3 m along x, towards the target.
     assert before - after == pytest.approx(0.03, abs=1e-3)
     np.testing.assert_allclose(np.asarray(info["r_progress"]), 40.0 * (before - after), rtol=1e-4)
-    assert float(env.step(jax.random.PRNGKey(0), s, a, P3)[5]["r_progress"][0]) == 0.0  # off by default
+    assert float(step(jax.random.PRNGKey(0), s, a, P3)[5]["r_progress"][0]) == 0.0  # off by default
     with pytest.raises(env.ParamsError, match="env.w_progress"):
         env.check_env_params(P3.replace(w_progress=-1.0))
 
@@ -268,7 +269,7 @@ def test_formation_progress_term_is_the_deviations_decrease_by_hand(state_factor
     pose[1, 0] -= 0.3  # robot 1 sits 0.3 m out; heading +x it drives back towards the triangle
     s = state_factory(p, pose, target=(3.0, 0.0), d_ref=1.0)
     a = jnp.array([[0.0, 0.0], [0.5, 0.0], [0.0, 0.0]])
-    _, s2, _, _, _, info = env.step(jax.random.PRNGKey(0), s, a, p)
+    _, s2, _, _, _, info = step(jax.random.PRNGKey(0), s, a, p)
 
     def dev(xy):  # (N, 2): |d_ij - d_ref| for each robot's two ring neighbours
         d = lambda i, j: np.linalg.norm(xy[i] - xy[j])  # noqa: E731
@@ -279,7 +280,7 @@ def test_formation_progress_term_is_the_deviations_decrease_by_hand(state_factor
     # Robot 1 drives 0.05 m along its edge to robot 2, and its two edges are the other robots' one each.
     assert gain[2] == pytest.approx(0.05, rel=1e-3) and gain[1] == pytest.approx(gain[0] + gain[2], rel=1e-4)
     np.testing.assert_allclose(np.asarray(info["r_formation_progress"]), 100.0 * gain, rtol=1e-4, atol=1e-5)
-    assert float(env.step(jax.random.PRNGKey(0), s, a, P3)[5]["r_formation_progress"][1]) == 0.0
+    assert float(step(jax.random.PRNGKey(0), s, a, P3)[5]["r_formation_progress"][1]) == 0.0
     with pytest.raises(env.ParamsError, match="env.w_formation_progress"):
         env.check_env_params(P3.replace(w_formation_progress=-1.0))
 
@@ -289,7 +290,7 @@ def test_optimistic_step_shares_resets_among_the_ended_environments():
 
     p = env.check_env_params(env.EnvParams(n_robots=3, n_static_min=1, n_static_max=1, max_steps=50))
     b, ratio = 16, 4  # 4 resets per step
-    _, s0 = jax.vmap(env.reset, (0, None))(jax.random.split(jax.random.PRNGKey(0), b), p)
+    _, s0 = jax.jit(jax.vmap(env.reset, (0, None)))(jax.random.split(jax.random.PRNGKey(0), b), p)
     lo, hi = env.action_bounds(p)
     a = jax.random.uniform(jax.random.PRNGKey(1), (b, 3, 2), minval=lo, maxval=hi)
     key = jax.random.PRNGKey(2)

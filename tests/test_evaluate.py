@@ -93,9 +93,10 @@ def test_records_match_an_unbatched_replay_step_by_step():
     rec, _ = run(case, act, key=3)
     keys = jax.random.split(jax.random.PRNGKey(3), case.episodes)
     step = jax.jit(lambda k, s, a: env.step(k, s, a, case.params))
+    reset, act = jax.jit(lambda k: env.reset(k, case.params)), jax.jit(act)
     for e in range(case.episodes):
         k0, k1 = jax.random.split(keys[e])
-        obs, s = env.reset(k0, case.params)
+        obs, s = reset(k0)
         form = []
         for t, kk in enumerate(jax.random.split(k1, case.steps)):
             obs, s, _, term, trunc, info = step(kk, s, act(obs))
@@ -166,7 +167,7 @@ def test_dmpc_reaches_a_target_in_an_empty_arena(radius, turn):
     ang = np.array([0.3, 0.3 + 2 * np.pi / 3, 0.3 + 4 * np.pi / 3])
     pose = np.stack([target[0] + radius * np.cos(ang), target[1] + radius * np.sin(ang), ang + np.pi + turn], -1)
     s = make_state(p1, pose, target=tuple(target), d_ref=1.0)
-    obs, _ = observe(s, p1, scan(s, p1))
+    obs, _ = jax.jit(lambda s: observe(s, p1, scan(s, p1)))(s)
 
     @jax.jit
     def go(obs, s):

@@ -10,6 +10,8 @@ from jaxform.safety import FilterParams, check_filter_params, cost, nmpc_filter,
 from jaxform.safety.reference import IpoptFilter
 
 P = FilterParams()
+# One program for the single-robot tests below (op by op, one solve took ~10 s to run).
+one_filter = jax.jit(lambda x, n, o, a, w: nmpc_filter(P, x, n, o, a, w))
 
 
 def random_instances(n, seed=0):
@@ -74,7 +76,7 @@ def test_far_from_everything_the_filter_passes_the_action_through():
     x0 = jnp.array([0.0, 0.0, 0.0])
     pts = jnp.array([[3.0, 3.0], [-3.0, 3.0], [3.0, -3.0]])
     a_rl = jnp.array([0.5, 0.2])
-    a_safe, _, info = nmpc_filter(P, x0, pts[:2], pts[2], a_rl, jnp.zeros((20, 2)))
+    a_safe, _, info = one_filter(x0, pts[:2], pts[2], a_rl, jnp.zeros((20, 2)))
     np.testing.assert_allclose(np.asarray(a_safe), np.asarray(a_rl), atol=1e-4)
     assert not bool(info["changed"])
 
@@ -82,7 +84,7 @@ def test_far_from_everything_the_filter_passes_the_action_through():
 def test_filter_slows_down_before_an_obstacle_ahead():
     x0 = jnp.array([0.0, 0.0, 0.0])
     pts = jnp.array([[0.0, 3.0], [0.0, -3.0], [0.2, 0.0]])  # obstacle point 0.2 m ahead
-    a_safe, _, info = nmpc_filter(P, x0, pts[:2], pts[2], jnp.array([0.75, 0.0]), jnp.zeros((20, 2)))
+    a_safe, _, info = one_filter(x0, pts[:2], pts[2], jnp.array([0.75, 0.0]), jnp.zeros((20, 2)))
     assert float(a_safe[0]) < 0.75 - 0.05 and bool(info["changed"])
 
 
@@ -169,16 +171,16 @@ def test_shield_uses_what_the_robot_perceives(state_factory):
     p = env.EnvParams(n_robots=3, n_static_max=1)
     pose = np.array([[0.0, 0.0, 0.3], [1.0, 0.0, -1.0], [0.0, 1.2, 2.0]])
     s = state_factory(p, pose, circles=[(-0.8, 0.0, 0.2)])
-    obs, _ = observe(s, p, scan(s, p))
-    nbrs, obstacle = perceived_points(obs, s.pose, p)
+    obs, _ = jax.jit(lambda s: observe(s, p, scan(s, p)))(s)
+    nbrs, obstacle = jax.jit(lambda o, x: perceived_points(o, x, p))(obs, s.pose)
     np.testing.assert_allclose(np.asarray(nbrs[0]), pose[[2, 1], :2], atol=1e-5)
     # Robot 0's nearest scan hit lies on the cylinder's surface (0.6 m away, along a ray).
     assert np.linalg.norm(np.asarray(obstacle[0]) - [-0.8, 0.0]) == pytest.approx(0.2, abs=0.02)
     a_rl = jnp.full((3, 2), 0.4)
     off = FilterParams(mode="off")
-    a, _, info = filter_actions(off, p, s.pose, obs, a_rl, jnp.zeros((3, 20, 2)))
+    a, _, info = jax.jit(lambda *v: filter_actions(off, p, *v))(s.pose, obs, a_rl, jnp.zeros((3, 20, 2)))
     np.testing.assert_array_equal(np.asarray(a), np.asarray(a_rl))
-    a, warm, info = filter_actions(P, p, s.pose, obs, a_rl, jnp.zeros((3, 20, 2)))
+    a, warm, info = jax.jit(lambda *v: filter_actions(P, p, *v))(s.pose, obs, a_rl, jnp.zeros((3, 20, 2)))
     assert a.shape == (3, 2) and warm.shape == (3, 20, 2)
 
 
@@ -246,7 +248,7 @@ def test_gated_filter_across_environments_matches_one_environment_at_a_time():
     from jaxform.safety.shield import filter_actions
 
     p = env.EnvParams(n_robots=3, n_static_max=1)
-    obs, states = jax.vmap(env.reset, (0, None))(jax.random.split(jax.random.PRNGKey(3), 24), p)
+    obs, states = jax.jit(jax.vmap(env.reset, (0, None)))(jax.random.split(jax.random.PRNGKey(3), 24), p)
     fp = FilterParams(solver="gated", iterations=3, screened=2, screen=1, newton=1, cg_iterations=2,
                       gate_group=16, gate_share=1.0, gate=0.9)
     a_rl = jax.random.uniform(jax.random.PRNGKey(4), (24, 3, 2), minval=jnp.array([0.0, -0.75]), maxval=0.75)

@@ -150,11 +150,12 @@ def test_prediction_errors():
     with pytest.raises(ValueError, match="needs velocities"):
         filter_actions(fp, p, s.pose, obs, jnp.zeros((3, 2)), jnp.zeros((3, 20, 2)))
     assert point_velocities(FilterParams(), p, s, obs) == (None, None)
-    assert point_velocities(fp, p, s, obs)[0].shape == (3, 3, 2)
+    velocities = jax.jit(lambda s, obs: point_velocities(fp, p, s, obs)[0])
+    assert velocities(s, obs).shape == (3, 3, 2)
     # With leading batch dims (training's (E, N, ...)): each environment's own velocities.
     obs_b, s_b = jax.jit(jax.vmap(env.reset, (0, None)), static_argnums=1)(jax.random.split(jax.random.PRNGKey(1), 2), p)
     s_b = s_b.replace(prev_action=jnp.full((2, 3, 2), 0.5))
-    vel = np.asarray(point_velocities(fp, p, s_b, obs_b)[0])  # (2, 3, 3, 2)
+    vel = np.asarray(velocities(s_b, obs_b))  # (2, 3, 3, 2)
     assert vel.shape == (2, 3, 3, 2)
     np.testing.assert_allclose(np.linalg.norm(vel[:, :, :2], axis=-1), 0.5, atol=1e-5)  # both neighbours at 0.5 m/s
 

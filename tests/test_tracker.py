@@ -112,7 +112,7 @@ def test_training_restarts_the_track_with_each_episode():
                           "filter": {"mode": "certified", "prediction": "scan", "iterations": 2},
                           "agent": {"batch_size": 8, "actor_hidden": [32, 32], "critic_hidden": 16, "critic_mlp": [32, 32]},
                           "train": {"envs": 4, "iterations": 3, "segment": 3, "warmup": 8, "buffer_size": 64}})
-    ts = train.init_state(jax.random.PRNGKey(0), s)
+    ts = jax.jit(lambda k: train.init_state(k, s))(jax.random.PRNGKey(0))
     step = jax.jit(train.make_iteration(s))
     seen = jax.jit(jax.vmap(lambda o, x: returns(o, x, s["env"])))
     for i in range(3):
@@ -121,7 +121,10 @@ def test_training_restarts_the_track_with_each_episode():
         hits = np.asarray(ts.track.hits)  # (E, N, k, R, 2)
         if i < 2:
             np.testing.assert_allclose(hits[:, :, -1], before, atol=1e-5)  # the newest is the step's scan
-            assert not np.all(hits == hits[:, :, :1])
+            # The first step acts on the reset's own scan, which already fills every slot; the second
+            # step's scan is taken after the robots moved. (This held at i == 0 too while the reset ran
+            # op by op: its scan differed from the compiled one in the last bit.)
+            assert np.all(hits == hits[:, :, :1]) if i == 0 else not np.all(hits == hits[:, :, :1])
         else:  # every episode ended: the new one's first scan in all k slots
             fresh = np.asarray(seen(ts.obs, ts.env_state.pose))
             np.testing.assert_allclose(hits, np.repeat(fresh[:, :, None], hits.shape[2], 2), atol=1e-5)

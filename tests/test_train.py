@@ -36,10 +36,12 @@ def batch(n=3, d=52, b=16, key=0):
 def test_losses_and_gradients_are_finite_with_the_right_shapes(critic):
     # Small widths keep CI fast; the paper's widths run in benchmarks/learner.py.
     c = masac.AgentConfig(critic=critic, actor_hidden=(32, 32), critic_hidden=16, critic_mlp=(32, 32))
-    learner = masac.init(jax.random.PRNGKey(0), c, 3, 52)
+    learner = jax.jit(masac.init, static_argnums=(1, 2, 3))(jax.random.PRNGKey(0), c, 3, 52)
     b = batch()
-    (lc, _), gc = jax.value_and_grad(masac.critic_loss, has_aux=True)(learner.critic, learner, b, jax.random.PRNGKey(1), c, BOUNDS)
-    (la, _), ga = jax.value_and_grad(masac.actor_loss, has_aux=True)(learner.actor, learner, b, jax.random.PRNGKey(2), c, BOUNDS)
+    grads = jax.jit(lambda learner, k1, k2: (
+        jax.value_and_grad(masac.critic_loss, has_aux=True)(learner.critic, learner, b, k1, c, BOUNDS),
+        jax.value_and_grad(masac.actor_loss, has_aux=True)(learner.actor, learner, b, k2, c, BOUNDS)))
+    ((lc, _), gc), ((la, _), ga) = grads(learner, jax.random.PRNGKey(1), jax.random.PRNGKey(2))
     assert lc.shape == () and la.shape == ()
     for g in jax.tree.leaves((gc, ga)):
         assert np.all(np.isfinite(np.asarray(g)))
@@ -47,7 +49,7 @@ def test_losses_and_gradients_are_finite_with_the_right_shapes(critic):
     new, m = jax.jit(lambda l: masac.update(l, b, jax.random.PRNGKey(3), c, BOUNDS))(learner)
     for leaf in jax.tree.leaves((new, m)):
         assert np.all(np.isfinite(np.asarray(leaf)))
-    q = masac.networks(c)[1].apply(new.critic, b["obs"], b["action"])
+    q = jax.jit(masac.networks(c)[1].apply)(new.critic, b["obs"], b["action"])
     assert q.shape == (2, 16, 3)
 
 
@@ -255,7 +257,7 @@ def test_critic_learns_terminal_rewards():
     """With every transition terminal, the soft Bellman target is the reward itself: a few hundred
     updates must bring both critics close to it (the loss falls by orders of magnitude)."""
     c = masac.AgentConfig(actor_hidden=(32, 32), critic_hidden=16, critic_mlp=(64, 64), lr=1e-3)
-    learner = masac.init(jax.random.PRNGKey(0), c, 3, 52)
+    learner = jax.jit(masac.init, static_argnums=(1, 2, 3))(jax.random.PRNGKey(0), c, 3, 52)
     b = batch(b=32)
     b = {**b, "done": jnp.ones(32), "reward": jnp.tanh(b["obs"][..., 0]) * 3.0}  # a function of the state
     upd = jax.jit(lambda l, k: masac.update(l, b, k, c, BOUNDS))
@@ -331,7 +333,7 @@ def test_gated_filter_compiles_in_training_and_logs_its_overflow():
                                      "gate_group": 24, "gate_share": 0.25},
                           "agent": {"batch_size": 8, "actor_hidden": [32, 32], "critic_hidden": 16, "critic_mlp": [32, 32]},
                           "train": {"envs": 8, "iterations": 4, "segment": 2, "warmup": 8, "buffer_size": 64}})
-    ts = jax.vmap(lambda k: train.init_state(k, s))(jax.random.split(jax.random.PRNGKey(0), 1))
+    ts = train.init_seeds(s)
     ts, m = jax.jit(jax.vmap(train.make_iteration(s)))(ts, None)
     # A 20 m gate engages every robot: 24 robots, 8 slots (the minimum), so exactly 2/3 of them overflow.
     assert float(m["filter_overflow"][0]) == pytest.approx(2 / 3)
