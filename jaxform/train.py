@@ -257,8 +257,8 @@ def load_sections(run_dir: str):
 def init_seeds(sections) -> TrainState:
     tc = sections["train"]
     keys = jax.random.split(jax.random.PRNGKey(tc.seed), tc.seeds)
-    # Compiled: run op by op, the resets' rejection sampling and the networks' inits took ~25 s on a
-    # 2-core CPU, against ~7 s to compile them as one program.
+    # Compiled: op by op, the resets' rejection sampling and the networks' inits took 22 s for
+    # configs/smoke.yaml on a 2-core CPU, against 5 s compiled (benchmarks/startup.py).
     return jax.jit(jax.vmap(lambda k: init_state(k, sections)))(keys)
 
 
