@@ -89,6 +89,24 @@ def test_lidar_matches_shapely(kw):
     assert checked > 0.95 * len(keys) * p.n_robots * p.n_rays
 
 
+@pytest.mark.parametrize("unroll_max", [0, 10**9])
+def test_lidar_unrolled_and_vectorised_give_the_same_ranges(monkeypatch, unroll_max):
+    """The scan loops over a kind's shapes up to geometry.UNROLL_MAX and vmaps over them above it; each
+    way, forced for every kind, matches the default to the last bit or two of float32 (XLA fuses the two
+    layouts differently; shapely checks the default above, which vectorises kw1's 64 segment slots and
+    loops over its circles)."""
+    from jaxform.env import geometry
+
+    p = env.EnvParams(**SCENARIOS[1])
+    states = jax.jit(jax.vmap(reset_state, (0, None)), static_argnums=1)(jax.random.split(jax.random.PRNGKey(3), 8), p)
+    assert states.obstacles.seg_a.shape[1] > geometry.UNROLL_MAX  # the default vectorises the segments
+    cast = lambda: np.asarray(jax.jit(jax.vmap(lambda s: scan(s, p)))(states))  # noqa: E731 (a new trace each call)
+    default = cast()
+    monkeypatch.setattr(geometry, "UNROLL_MAX", unroll_max)
+    np.testing.assert_allclose(cast(), default, rtol=3e-7, atol=0)
+    assert np.mean(default < p.lidar_max) > 0.2  # and the scenes are not empty
+
+
 def test_ray_primitives_by_hand():
     o = np.array([0.0, 0.0], np.float32)
     u = np.array([1.0, 0.0], np.float32)

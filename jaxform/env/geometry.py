@@ -91,9 +91,14 @@ def point_arena_dist(p: jax.Array, half: jax.Array) -> jax.Array:
 
 
 # --- lifted over rays ----------------------------------------------------------------------
-# Shapes are few and their count is static, so a Python loop over them keeps every op an
-# elementwise update of the (R,) ranges; vmapping over shapes and reducing a short axis is
-# about twice as slow on CPU.
+# Shape counts are static. Up to UNROLL_MAX shapes of a kind (the circles include the other robots), a
+# Python loop over them keeps every op an elementwise update of the (R,) ranges. Above it the unrolled
+# program grows with the count: 8 mixed obstacles (64 segment slots) compiled in 17 s and ran 2.6x
+# slower than vmapping over the shapes and taking a min (5.6 s to compile), 32 slots 1.2x slower
+# (benchmarks/lidar_unroll.py on a 2-core CPU). For the few shapes of the paper's scenarios the two
+# were within that machine's noise (+-20%), so they keep the loop. The two ways agree to the last bit
+# or two of float32 (XLA fuses them differently; tests/test_lidar.py).
+UNROLL_MAX = 16
 
 def ray_directions(theta: jax.Array, n_rays: int) -> jax.Array:
     """(R, 2) unit vectors of equiangular rays starting at the heading (one sin/cos per pose)."""
@@ -109,8 +114,11 @@ def lidar_scan(pose, n_rays, half, circ_c, circ_r, circ_m, seg_a, seg_b, seg_m, 
     dirs = ray_directions(pose[2], n_rays)  # (R, 2)
     over_rays = lambda f: jax.vmap(f, (None, 0, None, None, None))  # noqa: E731
     t = jax.vmap(ray_arena, (None, 0, None))(o, dirs, half)
-    for k in range(circ_c.shape[0]):
-        t = jnp.minimum(t, over_rays(ray_circle)(o, dirs, circ_c[k], circ_r[k], circ_m[k]))
-    for k in range(seg_a.shape[0]):
-        t = jnp.minimum(t, over_rays(ray_segment)(o, dirs, seg_a[k], seg_b[k], seg_m[k]))
+    for ray_shape, shapes in ((ray_circle, (circ_c, circ_r, circ_m)), (ray_segment, (seg_a, seg_b, seg_m))):
+        n = shapes[0].shape[0]
+        if n > UNROLL_MAX:
+            t = jnp.minimum(t, jnp.min(jax.vmap(over_rays(ray_shape), (None, None, 0, 0, 0))(o, dirs, *shapes), 0))
+        else:
+            for k in range(n):
+                t = jnp.minimum(t, over_rays(ray_shape)(o, dirs, *(x[k] for x in shapes)))
     return jnp.clip(t, r_min, r_max)

@@ -1,0 +1,82 @@
+"""The lidar's two ways over shapes, in one process: unrolled (a Python loop, every op elementwise on the
+(R,) ranges) against vectorised (vmap over the shapes, then a min), and the default switch between them
+(`jaxform.env.geometry.UNROLL_MAX`). Environment steps/s with random actions and compile time, per
+scenario.
+
+    python benchmarks/lidar_unroll.py [--batch 256] [--steps 50]
+
+Writes benchmarks/results/lidar_unroll.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from common import write_results  # noqa: E402
+from env_throughput import measure  # noqa: E402
+
+MIXED = ("cylinder", "box", "wall")
+SCENARIOS = {  # (circle slots, segment slots) in the comments
+    "stage2": dict(n_static_min=3, n_static_max=3),  # (3, 0)
+    "walls2": dict(n_static_min=2, n_static_max=2, static_kinds=("wall",)),  # (0, 8)
+    "mixed4": dict(n_static_min=4, n_static_max=4, static_kinds=MIXED),  # (4, 32)
+    "mixed8": dict(n_static_min=8, n_static_max=8, static_kinds=MIXED),  # (8, 64): more_obstacles' largest
+}
+WAYS = {"unrolled": 10**9, "vectorised": 0, "default": None}  # UNROLL_MAX for each
+
+
+def bench(name, way, batch, steps, repeats):
+    import jax
+
+    from jaxform import env
+    from jaxform.env import geometry
+
+    default = geometry.UNROLL_MAX
+    geometry.UNROLL_MAX = default if WAYS[way] is None else WAYS[way]
+    try:
+        p = env.check_env_params(env.EnvParams(**SCENARIOS[name]))
+        lo, hi = env.action_bounds(p)
+        keys = jax.random.split(jax.random.PRNGKey(0), batch)
+        obs, state = jax.jit(jax.vmap(env.reset, (0, None)), static_argnums=1)(keys, p)
+
+        def step_batch(key, carry):
+            obs, state = carry
+            k_a, k_s = jax.random.split(key)
+            action = jax.random.uniform(k_a, (batch, p.n_robots, 2), minval=lo, maxval=hi)
+            obs, state, reward, *_ = jax.vmap(env.step, (0, 0, 0, None))(jax.random.split(k_s, batch), state, action, p)
+            return (obs, state), jax.numpy.sum(reward) + jax.numpy.sum(obs[..., 0])
+
+        compile_s, eps = measure(step_batch, (obs, state), batch, steps, repeats)  # traced anew: reads UNROLL_MAX
+    finally:
+        geometry.UNROLL_MAX = default
+    o = state.obstacles
+    return {"scenario": name, "way": way, "unroll_max": geometry.UNROLL_MAX if WAYS[way] is None else WAYS[way],
+            "circle_slots": int(o.circle_pos.shape[1]), "segment_slots": int(o.seg_a.shape[1]), "batch": batch,
+            "env_steps_per_s": eps, "compile_s": compile_s}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--batch", type=int, default=256)
+    ap.add_argument("--steps", type=int, default=50)
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    records = []
+    for name in SCENARIOS:
+        rows = {w: bench(name, w, args.batch, args.steps, args.repeats) for w in WAYS}
+        for w, r in rows.items():
+            r["over_unrolled"] = r["env_steps_per_s"] / rows["unrolled"]["env_steps_per_s"]
+            records.append(r)
+            print(f"{name:7s} ({r['circle_slots']} circles, {r['segment_slots']:2d} segments) {w:10s}: "
+                  f"{r['env_steps_per_s']:9,.0f} env-steps/s ({r['over_unrolled']:.2f}x unrolled), "
+                  f"compile {r['compile_s']:5.1f} s")
+    write_results("lidar_unroll", records)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
