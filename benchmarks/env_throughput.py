@@ -54,13 +54,14 @@ def measure(step_batch, init, batch, steps, repeats):
     return compile_s, batch * steps / best
 
 
-def bench_jaxform(name, batch, steps, repeats, sharding, reset_ratio=None):
+def bench_jaxform(name, batch, steps, repeats, sharding, reset_ratio=None, scenario=None):
+    """Random actions in `batch` environments of SCENARIOS[name] (or of the EnvParams keys `scenario`)."""
     import jax
     import jax.numpy as jnp
     from jaxform import env
     from jaxform.env.vec import optimistic_step
 
-    p = env.check_env_params(env.EnvParams(**SCENARIOS[name]))
+    p = env.check_env_params(env.EnvParams(**(SCENARIOS[name] if scenario is None else scenario)))
     n = p.n_robots
     lo, hi = env.action_bounds(p)
     keys = jax.random.split(jax.random.PRNGKey(0), batch)

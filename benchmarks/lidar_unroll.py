@@ -17,7 +17,7 @@ import sys
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from common import write_results  # noqa: E402
-from env_throughput import measure  # noqa: E402
+from env_throughput import bench_jaxform  # noqa: E402
 
 MIXED = ("cylinder", "box", "wall")
 SCENARIOS = {  # (circle slots, segment slots) in the comments
@@ -36,27 +36,16 @@ def bench(name, way, batch, steps, repeats):
     from jaxform.env import geometry
 
     default = geometry.UNROLL_MAX
-    geometry.UNROLL_MAX = default if WAYS[way] is None else WAYS[way]
-    try:
-        p = env.check_env_params(env.EnvParams(**SCENARIOS[name]))
-        lo, hi = env.action_bounds(p)
-        keys = jax.random.split(jax.random.PRNGKey(0), batch)
-        obs, state = jax.jit(jax.vmap(env.reset, (0, None)), static_argnums=1)(keys, p)
-
-        def step_batch(key, carry):
-            obs, state = carry
-            k_a, k_s = jax.random.split(key)
-            action = jax.random.uniform(k_a, (batch, p.n_robots, 2), minval=lo, maxval=hi)
-            obs, state, reward, *_ = jax.vmap(env.step, (0, 0, 0, None))(jax.random.split(k_s, batch), state, action, p)
-            return (obs, state), jax.numpy.sum(reward) + jax.numpy.sum(obs[..., 0])
-
-        compile_s, eps = measure(step_batch, (obs, state), batch, steps, repeats)  # traced anew: reads UNROLL_MAX
+    unroll_max = default if WAYS[way] is None else WAYS[way]
+    geometry.UNROLL_MAX = unroll_max
+    try:  # env_throughput's measurement, unsharded; its program is traced anew, so it reads UNROLL_MAX
+        r = bench_jaxform(name, batch, steps, repeats, None, scenario=SCENARIOS[name])
     finally:
         geometry.UNROLL_MAX = default
-    o = state.obstacles
-    return {"scenario": name, "way": way, "unroll_max": geometry.UNROLL_MAX if WAYS[way] is None else WAYS[way],
-            "circle_slots": int(o.circle_pos.shape[1]), "segment_slots": int(o.seg_a.shape[1]), "batch": batch,
-            "env_steps_per_s": eps, "compile_s": compile_s}
+    o = jax.eval_shape(lambda: env.reset(jax.random.PRNGKey(0), env.EnvParams(**SCENARIOS[name]))[1]).obstacles
+    return {"scenario": name, "way": way, "unroll_max": unroll_max, "circle_slots": o.circle_pos.shape[0],
+            "segment_slots": o.seg_a.shape[0], "batch": batch, "env_steps_per_s": r["env_steps_per_s"],
+            "compile_s": r["compile_s"]}
 
 
 def main() -> int:

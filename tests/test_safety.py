@@ -10,7 +10,7 @@ from jaxform import env
 from jaxform.env.formation import clearances, reset_state, unicycle
 from jaxform.env.observation import scan
 from jaxform.safety import FilterParams
-from jaxform.safety.certify import certify as certify_, clearance_bound
+from jaxform.safety.certify import certify, clearance_bound
 from jaxform.safety.closed_loop import run
 
 FP = FilterParams(mode="certified")
@@ -83,21 +83,21 @@ def test_bound_holds_for_a_cylinder_between_two_rays():
 
 
 def test_fallbacks_never_move_the_centre():
-    certify = jax.jit(lambda a, r: certify_(a, r, FP))
+    check = jax.jit(lambda a, r: certify(a, r, FP))
     ranges = jnp.full((40,), 0.2).at[7].set(3.5).at[3].set(0.15)  # boxed in: no forward motion is certified
-    a, k = certify(jnp.array([0.75, -0.4]), ranges)
+    a, k = check(jnp.array([0.75, -0.4]), ranges)
     # It turns in place away from the nearest return (ray 3, 27 degrees to the left): to the right, at
     # escape_gain x the 153-degree error, clipped to w_max.
     assert int(k) == 2 and float(a[0]) == 0.0 and float(a[1]) == pytest.approx(-FP.w_max)
-    a, k = certify(jnp.array([0.75, 0.4]), ranges.at[3].set(0.2).at[19].set(0.15))  # 9 deg left of behind
+    a, k = check(jnp.array([0.75, 0.4]), ranges.at[3].set(0.2).at[19].set(0.15))  # 9 deg left of behind
     assert int(k) == 2 and float(a[1]) == pytest.approx(FP.escape_gain * -np.pi / 20)
     ranges = jnp.full((40,), 0.32)  # half speed keeps the bound, full speed does not
     full, half = (float(clearance_bound(ranges, v, FP)) for v in (0.75, 0.375))
     assert full < FP.collision_dist <= half
-    a, k = certify(jnp.array([0.75, 0.2]), ranges)
+    a, k = check(jnp.array([0.75, 0.2]), ranges)
     assert int(k) == 1 and np.allclose(np.asarray(a), [0.375, 0.2])
     free = jnp.full((40,), 3.5)
-    a, k = certify(jnp.array([0.75, 0.3]), free)
+    a, k = check(jnp.array([0.75, 0.3]), free)
     assert int(k) == 0 and np.allclose(np.asarray(a), [0.75, 0.3])
 
 
