@@ -59,7 +59,8 @@ for spec in "${AGENTS[@]}"; do
 done
 wait
 # Beyond the paper: the formation's shaping in stage 2 only, from our unshaped stage 1 (the notes,
-# "Formation shaping": at SCALE=0.25 it gained on success and formation error at once).
+# "Formation shaping": it tightens the S-path formation by 0.2-0.3 m on both stage 1s measured; whether
+# it adds single-goal success or costs it varied with the stage 1 and the seed).
 [ -d "$ROOT/ours_ft_stage2/checkpoints" ] || python -m jaxform.train --config configs/paper_stage2.yaml \
   --set train.out="$ROOT" --set train.name=ours_ft_stage2 --set train.seeds="$SEEDS" --set train.iterations="$I2" \
   --set train.init_from="$ROOT/ours_stage1" --set env.w_formation_progress=1000
