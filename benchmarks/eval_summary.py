@@ -1,6 +1,6 @@
 """Table-sims cells of several trained runs side by side, from their evaluation JSONs.
 
-    python benchmarks/eval_summary.py RUN [RUN ...] [--filter paper] [--name formation_finetune]
+    python benchmarks/eval_summary.py RUN [RUN ...] [--filter paper] [--name formation_finetune] [--agent-seeds 0,1,2]
 
 For each run: its training budget and wall-clock (from its metrics), the shaping weights of its config,
 and the cells of the paper's table sims (goal and goal_obstacles: success / collision / timeout; spath:
@@ -9,6 +9,10 @@ goals reached / completion time / collisions per test / formation error) from
 error, which the table does not show. Prints a markdown table and writes the records to
 benchmarks/results/NAME.json. Evaluate first (`python -m jaxform.evaluate RUN --protocol P --filter F`);
 a missing evaluation reads "not run".
+
+For runs trained with train.seeds > 1, `--agent-seeds 0,1,2` reads each trained seed's evaluation
+(`python -m jaxform.evaluate RUN --agent-seed S`, files `..._FILTER_seedS.json`), gives a row per seed and
+one more per run with the mean ± (population) standard deviation over those seeds.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import argparse
 import os
 import sys
 
+import numpy as np
 import yaml
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -28,26 +33,58 @@ HEADER = ("run", "w_formation_progress", "training", "goal: success / coll / tim
           "formation error, single goal (m)")
 
 
-def summarise(run: str, filt: str) -> dict:
+# The columns averaged over seeds, per protocol.
+SPREAD = {"goal": ("success", "collision", "timeout", "stuck"), "goal_obstacles": ("success", "collision", "timeout", "stuck"),
+          "spath": ("goals_reached", "time_s", "collisions_per_test", "formation_error_m")}
+
+
+def summarise(run: str, filt: str, agent_seed: int = 0) -> dict:
     from jaxform.env import EnvParams
     from jaxform.report import read_eval, sims_cells, training_summary
 
-    res = {p: read_eval(run, p, filt) for p in PROTOCOLS}
+    res = {p: read_eval(run, p, filt, agent_seed) for p in PROTOCOLS}
     with open(os.path.join(run, "config.yaml")) as f:
         env = yaml.safe_load(f).get("env", {})
     shaping = ("w_progress", "w_formation_progress", "w_formation")  # a key the config omits has its default
-    return {"run": run, "filter": filt, "training": training_summary(run),
+    return {"run": run, "agent_seed": agent_seed, "filter": filt, "training": training_summary(run),
             "shaping": {k: env.get(k, getattr(EnvParams(), k)) for k in shaping},
             "cells": sims_cells(*res.values()),
             "rows": {p: (r["rows"][0] if r else None) for p, r in res.items()}}
 
 
-def markdown_row(rec: dict) -> str:
+def spread(records: list) -> dict:
+    """Mean and population sd over one run's seed records; a protocol that some seed lacks is None."""
+    out = {}
+    for p, keys in SPREAD.items():
+        rows = [r["rows"][p] for r in records]
+        out[p] = None if any(x is None for x in rows) else {
+            k: (float(np.mean([x[k] for x in rows])), float(np.std([x[k] for x in rows]))) for k in keys}
+    return {"run": records[0]["run"], "filter": records[0]["filter"], "agent_seeds": [r["agent_seed"] for r in records],
+            "mean_sd": out}
+
+
+def spread_row(sp: dict) -> str:
+    def pm(p, k, scale=100.0, unit="%", fmt=".1f"):
+        mu, sd = sp["mean_sd"][p][k]
+        return f"{scale * mu:{fmt}} ± {scale * sd:{fmt}}{unit}"
+
+    m = sp["mean_sd"]
+    single = [" / ".join(pm(p, k) for k in ("success", "collision", "timeout")) if m[p] else "not run"
+              for p in ("goal", "goal_obstacles")]
+    path = (" / ".join([pm("spath", "goals_reached"), pm("spath", "time_s", 1.0, ""),
+                        pm("spath", "collisions_per_test", 1.0, "", ".2f"), pm("spath", "formation_error_m", 1.0, "", ".2f")])
+            if m["spath"] else "not run")
+    stuck = ", ".join(pm(p, "stuck") if m[p] else "not run" for p in ("goal", "goal_obstacles"))
+    seeds = ",".join(str(s) for s in sp["agent_seeds"])
+    return f"| {sp['run']}, seeds {seeds}: mean ± sd | | | {single[0]} | {single[1]} | {path} | {stuck} | |"
+
+
+def markdown_row(rec: dict, label: str = "") -> str:
     t, rows = rec["training"], rec["rows"]
     single = [rows[p] for p in ("goal", "goal_obstacles")]
     cells = rec["cells"]
     return "| " + " | ".join([
-        rec["run"], f"{rec['shaping']['w_formation_progress']:g}",
+        label or rec["run"], f"{rec['shaping']['w_formation_progress']:g}",
         f"{t['iteration'] / 1000:g}k it, {t['wall_s']:.0f} s" if t else "not run",
         " / ".join(cells[0:3]), " / ".join(cells[3:6]), " / ".join(cells[6:10]),
         ", ".join(f"{100 * r['stuck']:.1f}%" if r else "not run" for r in single),
@@ -59,15 +96,29 @@ def main(argv=None):
     ap.add_argument("runs", nargs="+")
     ap.add_argument("--filter", default="paper", choices=("paper", "certified", "off"))
     ap.add_argument("--name", default="eval_summary")
+    ap.add_argument("--agent-seeds", default="0", metavar="S,S,...",
+                    help="the trained seeds whose evaluations to read (default 0); more than one adds a mean ± sd row")
     args = ap.parse_args(argv)
     missing = [r for r in args.runs if not os.path.exists(os.path.join(r, "config.yaml"))]
     if missing:
         raise SystemExit(f"not a training run (no config.yaml): {', '.join(missing)}")
-    records = [summarise(r, args.filter) for r in args.runs]
+    try:
+        seeds = [int(x) for x in args.agent_seeds.split(",")]
+    except ValueError:
+        raise SystemExit(f"--agent-seeds: expected comma-separated integers, got {args.agent_seeds!r}")
+    if min(seeds) < 0 or len(set(seeds)) != len(seeds):
+        raise SystemExit(f"--agent-seeds: expected distinct seeds >= 0, got {args.agent_seeds!r}")
     print("| " + " | ".join(HEADER) + " |\n|" + "---|" * len(HEADER))
-    for rec in records:
-        print(markdown_row(rec))
-    return write_results(args.name, records)
+    records, spreads = [], []
+    for run in args.runs:
+        recs = [summarise(run, args.filter, s) for s in seeds]
+        for rec in recs:
+            print(markdown_row(rec, rec["run"] if len(seeds) == 1 else f"{rec['run']}, seed {rec['agent_seed']}"))
+        if len(seeds) > 1:
+            spreads.append(spread(recs))
+            print(spread_row(spreads[-1]))
+        records += recs
+    return write_results(args.name, records, {"spread": spreads} if spreads else None)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,8 @@
 """`python -m jaxform.evaluate RUN --protocol P`: the paper's evaluation protocols (section V-B).
 
-RUN is a training run directory (its latest checkpoint's actor), or `dmpc` / `heuristic` for the
-controllers that do not learn (then `--config` gives the env and filter sections).
+RUN is a training run directory (its latest checkpoint's actor; of its first trained seed, or of
+`--agent-seed S` in a run trained with train.seeds > 1), or `dmpc` / `heuristic` for the controllers that
+do not learn (then `--config` gives the env and filter sections).
 
 Protocols, each a list of cases (a scenario and a number of episodes):
   goal            single-goal reaching, empty arena (paper table sims; 1,000 trials)
@@ -15,7 +16,8 @@ Protocols, each a list of cases (a scenario and a number of episodes):
 Every case's episodes run vmapped in one compiled scan; each episode is scored up to its first end
 (the env auto-resets afterwards and the rest is ignored). Outcomes: success (the goal in single-goal
 cases; the last target handled in S-paths), collision, timeout (step limit or a stuck robot).
-Writes RUN/eval/<protocol>_<filter>.json and .md, and with --render K the GIFs of K episodes per case.
+Writes RUN/eval/<protocol>_<filter>.json and .md (`_seedS` added for --agent-seed S > 0), and with
+--render K the GIFs of K episodes per case.
 """
 
 from __future__ import annotations
@@ -190,8 +192,10 @@ def markdown(result: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def render_episodes(out_dir: str, act: Callable, protocol: str, p, fp, k: int, seed: int, steps: int, episodes=None):
-    """GIFs of the first k episodes of every case, replayed with the same keys as the evaluation."""
+def render_episodes(out_dir: str, act: Callable, protocol: str, p, fp, k: int, seed: int, steps: int, episodes=None,
+                    tag: str = ""):
+    """GIFs of the first k episodes of every case, replayed with the same keys as the evaluation; `tag` ends
+    each file name (the agent's seed, so that one seed's GIFs do not replace another's)."""
     from . import render
 
     paths = []
@@ -199,7 +203,7 @@ def render_episodes(out_dir: str, act: Callable, protocol: str, p, fp, k: int, s
         keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), i), case.episodes)
         for e in range(min(k, case.episodes)):
             states, horizons, n = replay(keys[e], act, case, fp, e)
-            name = f"{protocol}_{case.label.replace(' ', '_')}_{e}.gif"
+            name = f"{protocol}_{case.label.replace(' ', '_')}_{e}{tag}.gif"
             paths.append(render.save_gif(os.path.join(out_dir, name), jax.tree.map(lambda x: x[: n + 1], states),
                                          case.params, horizons=horizons[:n + 1], every=2))
     return paths
@@ -236,9 +240,13 @@ def replay(key, act, case: Case, fp, i: int):
     return jax.tree.map(lambda x: np.asarray(x), states), np.asarray(horizons), n - 1 if dones.any() else n
 
 
-def policy_and_sections(run: str, config: Optional[str] = None, overrides=(), checkpoint: Optional[int] = None):
-    """(act, sections, out_dir) for a run directory or a named controller."""
+def policy_and_sections(run: str, config: Optional[str] = None, overrides=(), checkpoint: Optional[int] = None,
+                        agent_seed: int = 0):
+    """(act, sections, out_dir) for a run directory (the actor of its trained seed `agent_seed`) or a named
+    controller."""
     if run in CONTROLLERS:
+        if agent_seed:
+            raise cfg_mod.ConfigError("agent_seed", f"{run} is not trained: it has no seeds")
         sections = cfg_mod.load(config, overrides) if config else cfg_mod.load_dict({}, overrides)
         p = sections["env"]
         if run == "dmpc":
@@ -250,7 +258,7 @@ def policy_and_sections(run: str, config: Optional[str] = None, overrides=(), ch
         return act, sections, os.path.join(sections["train"].out, run)
     from .policy import actor_fn, load_params
 
-    params, sections = load_params(run, checkpoint=checkpoint)
+    params, sections = load_params(run, seed=agent_seed, checkpoint=checkpoint)
     if overrides:
         # The actor's shape comes from the run: only the env, filter and train sections may change.
         for text in overrides:
@@ -263,8 +271,12 @@ def policy_and_sections(run: str, config: Optional[str] = None, overrides=(), ch
 
 def evaluate_run(run: str, protocol: str = "goal", episodes: Optional[int] = None, seed: int = 0,
                  filter_mode: Optional[str] = None, steps: Optional[int] = None, config: Optional[str] = None,
-                 overrides=(), render: int = 0, write: bool = True, checkpoint: Optional[int] = None) -> dict:
-    act, sections, out = policy_and_sections(run, config, overrides, checkpoint)
+                 overrides=(), render: int = 0, write: bool = True, checkpoint: Optional[int] = None,
+                 agent_seed: int = 0) -> dict:
+    """`protocol` on a run's actor (trained seed `agent_seed`) or a controller; writes
+    RUN/eval/<protocol>_<filter>[_it<checkpoint>][_seed<agent_seed>][_<override>...].json and .md.
+    Seed 0 has no `_seed` part, so a one-seed run's files keep their names."""
+    act, sections, out = policy_and_sections(run, config, overrides, checkpoint, agent_seed)
     fp = sections["filter"]
     if filter_mode:
         fp = fp.replace(mode=filter_mode)
@@ -274,13 +286,15 @@ def evaluate_run(run: str, protocol: str = "goal", episodes: Optional[int] = Non
     res["wall_s"] = round(time.perf_counter() - t0, 2)
     res["agent"] = run
     res["checkpoint"] = checkpoint
+    res["agent_seed"] = agent_seed
     res["overrides"] = list(overrides)
     # A run's results with overrides must not replace its plain ones; a controller's --set is its config.
     tagged = () if run in CONTROLLERS else overrides
     if write:
         d = os.path.join(out, "eval")
         os.makedirs(d, exist_ok=True)
-        stem = os.path.join(d, f"{protocol}_{fp.mode}" + ("" if checkpoint is None else f"_it{checkpoint}")
+        seed_tag = f"_seed{agent_seed}" if agent_seed else ""
+        stem = os.path.join(d, f"{protocol}_{fp.mode}" + ("" if checkpoint is None else f"_it{checkpoint}") + seed_tag
                             + "".join("_" + re.sub(r"[^A-Za-z0-9._=-]", "-", o) for o in tagged))
         with open(stem + ".json", "w") as f:
             json.dump({k: v for k, v in res.items() if k != "records"}, f, indent=2)
@@ -288,7 +302,8 @@ def evaluate_run(run: str, protocol: str = "goal", episodes: Optional[int] = Non
             f.write(markdown(res))
         res["paths"] = [stem + ".json", stem + ".md"]
         if render:
-            res["paths"] += render_episodes(d, act, protocol, sections["env"], fp, render, seed, steps, episodes)
+            res["paths"] += render_episodes(d, act, protocol, sections["env"], fp, render, seed, steps, episodes,
+                                            seed_tag)
     return res
 
 
@@ -308,7 +323,10 @@ def main(argv=None) -> int:
     ap.add_argument("run", help="a run directory, or one of: " + ", ".join(CONTROLLERS))
     ap.add_argument("--protocol", default="goal", choices=PROTOCOLS)
     ap.add_argument("--episodes", type=int, default=None, help="per case (default: the paper's count)")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="the evaluation's random seed (its episodes)")
+    ap.add_argument("--agent-seed", type=int, default=0, metavar="S",
+                    help="which of the run's trained seeds (train.seeds) to evaluate; S > 0 adds _seedS to the "
+                         "output names")
     ap.add_argument("--steps", type=int, default=None, help="step limit of single-goal episodes")
     ap.add_argument("--filter", choices=["paper", "certified", "off"], default=None)
     ap.add_argument("--config", default=None, help="for dmpc/heuristic: the env and filter sections")
@@ -323,7 +341,7 @@ def main(argv=None) -> int:
         return 2
     try:
         res = evaluate_run(args.run, args.protocol, args.episodes, args.seed, args.filter, args.steps, args.config,
-                           args.set, args.render, checkpoint=args.checkpoint)
+                           args.set, args.render, checkpoint=args.checkpoint, agent_seed=args.agent_seed)
     except (FileNotFoundError, cfg_mod.ConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

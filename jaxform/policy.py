@@ -8,6 +8,7 @@ import jax
 
 from .agents import masac
 from .agents.networks import squash
+from .config import ConfigError
 from .env import action_bounds
 
 
@@ -32,6 +33,9 @@ def load_params(run_dir: str, seed: int = 0, checkpoint: int | None = None):
     from . import train
 
     sections = train.load_sections(run_dir)
+    n = sections["train"].seeds
+    if not 0 <= seed < n:
+        raise ConfigError("seed", f"{run_dir} has {n} trained seed{'s' if n > 1 else ''} (0 to {n - 1}), got {seed}")
     if checkpoint is None:
         path = train.latest_checkpoint(run_dir)
         if path is None:

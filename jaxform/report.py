@@ -68,9 +68,10 @@ def agent_dir(root: str, agent: str) -> Optional[str]:
     return None
 
 
-def read_eval(run: str, protocol: str, filt: str) -> Optional[dict]:
-    """`run/eval/<protocol>_<filt>.json` as written by `jaxform.evaluate`, with its path; None if absent."""
-    path = os.path.join(run, "eval", f"{protocol}_{filt}.json")
+def read_eval(run: str, protocol: str, filt: str, agent_seed: int = 0) -> Optional[dict]:
+    """`run/eval/<protocol>_<filt>[_seed<agent_seed>].json` as written by `jaxform.evaluate`, with its path;
+    None if absent."""
+    path = os.path.join(run, "eval", f"{protocol}_{filt}" + (f"_seed{agent_seed}" if agent_seed else "") + ".json")
     if not os.path.exists(path):
         return None
     with open(path) as f:

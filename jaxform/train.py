@@ -344,7 +344,9 @@ def main(argv=None) -> int:
     from .evaluate import evaluate_goal
 
     res = evaluate_goal(run_dir, episodes=sections["train"].eval_episodes)
-    print(f"trained in {wall:.0f} s; single-goal trials: success {res['success']:.1%}, "
+    of = f" of seed 0 (of {sections['train'].seeds}; the others: `python -m jaxform.evaluate RUN --agent-seed S`)" \
+        if sections["train"].seeds > 1 else ""
+    print(f"trained in {wall:.0f} s; single-goal trials{of}: success {res['success']:.1%}, "
           f"collision {res['collision']:.1%}, timeout {res['timeout']:.1%}")
     print(f"results: {os.path.abspath(run_dir)} (config.yaml, metrics_seed*.csv, checkpoints/, eval_goal.json)")
     return 0

@@ -280,3 +280,16 @@ def test_eval_summary_on_a_fake_run_directory(tmp_path, capsys):
     assert doc["machine"]["jax"] and doc["command"].startswith("python")
     with pytest.raises(SystemExit, match="no config.yaml"):
         eval_summary.main([str(tmp_path / "missing")])
+    # Two trained seeds: a row each and their mean ± population sd, by hand: success (0.5 + 0.7) / 2 = 0.6,
+    # sd 0.1; the S-path is "not run" since no seed has it.
+    (run / "eval" / "goal_paper_seed1.json").write_text(json.dumps({"rows": [dict(row, success=0.7, timeout=0.05)]}))
+    path = eval_summary.main([str(run), "--name", str(tmp_path / "seeds"), "--agent-seeds", "0,1"])
+    out = capsys.readouterr().out.splitlines()
+    assert [x.split(" | ")[0] for x in out if x.startswith(f"| {run}")] == [
+        f"| {run}, seed 0", f"| {run}, seed 1", f"| {run}, seeds 0,1: mean ± sd"]
+    assert "| 60.0 ± 10.0% / 25.0 ± 0.0% / 15.0 ± 10.0% | not run | not run | 25.0 ± 0.0%, not run |" in out[-2]
+    sp = json.load(open(path))["spread"][0]
+    assert sp["agent_seeds"] == [0, 1] and sp["mean_sd"]["goal"]["success"] == pytest.approx([0.6, 0.1])
+    assert sp["mean_sd"]["spath"] is None
+    with pytest.raises(SystemExit, match="agent-seeds"):
+        eval_summary.main([str(run), "--agent-seeds", "0,x"])

@@ -1,5 +1,6 @@
 """The learner and the fused training program."""
 
+import json
 import os
 import time
 
@@ -207,6 +208,30 @@ def test_policy_load_and_goal_evaluation(runs):
     assert out["rows"][0]["n_robots"] == 4 and out["paths"][0].endswith("goal_paper_env.n_robots=4.json")
     with pytest.raises(config.ConfigError, match="agent.lr"):
         evaluate.policy_and_sections(run, overrides=["agent.lr=0.1"])
+
+
+@pytest.mark.xdist_group("runs")
+def test_evaluate_each_trained_seed(runs, capsys):
+    """--agent-seed S evaluates the actor of trained seed S into files of its own; a seed the run does not
+    have is a clear error, before anything compiles."""
+    from jaxform import evaluate, policy
+
+    run = str(runs[0] / "a")
+    obs = jax.random.normal(jax.random.PRNGKey(3), (5, 52))
+    acts = [evaluate.policy_and_sections(run, agent_seed=s)[0](obs) for s in (0, 1)]
+    want = policy.actor_fn(policy.load_params(run, seed=1)[0], policy.load_params(run)[1])(obs)
+    np.testing.assert_array_equal(np.asarray(acts[1]), np.asarray(want))
+    assert not np.allclose(np.asarray(acts[0]), np.asarray(acts[1]))
+    args = [run, "--episodes", "4", "--steps", "5", "--filter", "off"]
+    assert evaluate.main(args + ["--agent-seed", "1"]) == 0
+    one = json.load(open(os.path.join(run, "eval", "goal_off_seed1.json")))
+    assert one["agent_seed"] == 1 and one["rows"][0]["episodes"] == 4
+    assert not os.path.exists(os.path.join(run, "eval", "goal_off.json"))  # seed 0's name is left alone
+    capsys.readouterr()
+    assert evaluate.main(args + ["--agent-seed", "2"]) == 2
+    assert "seed: " in (err := capsys.readouterr().err) and "2 trained seeds (0 to 1), got 2" in err
+    with pytest.raises(config.ConfigError, match="agent_seed"):
+        evaluate.policy_and_sections("dmpc", agent_seed=1)
 
 
 def test_bad_train_config_fails_before_compiling(tmp_path, monkeypatch, capsys):
