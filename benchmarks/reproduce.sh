@@ -8,9 +8,10 @@
 #
 # Expected run time on the 2-core CPU of docs/ (AMD EPYC, ~40 training iterations/s per seed with the
 # paper's networks, 64 environments): stage 1 = 120k iterations ~ 50 min per seed, stage 2 = 60k ~ 25 min.
-# Seven trained agents x 2 stages x 3 seeds ~ 7 x 75 min x 3 ~ 26 h, plus evaluation (~1 h, and ~1 h more
-# for the ten more_obstacles evaluations of the prediction at the end, 390-460 s each as measured alone,
-# 830-850 s with three jobs sharing the cores). With
+# Seven trained agents x 2 stages x 3 seeds ~ 7 x 75 min x 3 ~ 26 h, plus evaluation (~1 h, of which the
+# table sims' ~30 min repeat for each further seed, and ~1 h more for the ten more_obstacles evaluations of
+# the prediction at the end, 390-460 s each as measured alone, 830-850 s with three jobs sharing the
+# cores). With
 # SEEDS=1 SCALE=0.25 JOBS=2 about 2 h, ~35 min more for ours_fp (1,299 s + 771 s, two trainings sharing
 # the cores, on another 2-core machine) and ~40 min for ours_ft's stage 2 (2,423 s with two other
 # trainings sharing the cores, on the Intel Xeon of the notes' fine-tune). Measured for
@@ -66,20 +67,23 @@ wait
   --set train.init_from="$ROOT/ours_stage1" --set env.w_formation_progress=1000
 
 ev() { python -m jaxform.evaluate "$@"; }
+# The table sims: every trained seed of each agent (the report gives their mean +- sd), GIFs of seed 0.
+evs() { ev "$@"; for s in $(seq 1 $((SEEDS - 1))); do ev "$@" --agent-seed "$s" --render 0; done; }
 for p in goal goal_obstacles spath; do
-  ev "$ROOT/ours_stage2" --protocol $p --filter paper
-  ev "$ROOT/ours_stage2" --protocol $p --filter certified --render "$([ "$p" = spath ] && echo 1 || echo 0)"
-  ev "$ROOT/ours_stage2" --protocol $p --filter off
-  ev "$ROOT/ours_fp_stage2" --protocol $p --filter paper
-  ev "$ROOT/ours_fp_stage2" --protocol $p --filter certified
-  ev "$ROOT/masac_stage2" --protocol $p --filter off
-  ev "$ROOT/maddpg_stage2" --protocol $p --filter off
-  ev "$ROOT/masac_filter_stage2" --protocol $p --filter paper
-  ev "$ROOT/maddpg_filter_stage2" --protocol $p --filter paper
+  evs "$ROOT/ours_stage2" --protocol $p --filter paper
+  evs "$ROOT/ours_stage2" --protocol $p --filter certified --render "$([ "$p" = spath ] && echo 1 || echo 0)"
+  evs "$ROOT/ours_stage2" --protocol $p --filter off
+  evs "$ROOT/ours_fp_stage2" --protocol $p --filter paper
+  evs "$ROOT/ours_fp_stage2" --protocol $p --filter certified
+  evs "$ROOT/masac_stage2" --protocol $p --filter off
+  evs "$ROOT/maddpg_stage2" --protocol $p --filter off
+  evs "$ROOT/masac_filter_stage2" --protocol $p --filter paper
+  evs "$ROOT/maddpg_filter_stage2" --protocol $p --filter paper
   ev dmpc --config configs/paper_stage1.yaml --set train.out="$ROOT" --protocol $p --filter off
-  ev "$ROOT/ours_ft_stage2" --protocol $p --filter paper
+  evs "$ROOT/ours_ft_stage2" --protocol $p --filter paper
 done
-python benchmarks/eval_summary.py "$ROOT/ours_stage2" "$ROOT/ours_ft_stage2" "$ROOT/ours_fp_stage2" --name formation_finetune
+python benchmarks/eval_summary.py "$ROOT/ours_stage2" "$ROOT/ours_ft_stage2" "$ROOT/ours_fp_stage2" --name formation_finetune \
+  --agent-seeds "$(seq -s, 0 $((SEEDS - 1)))"
 # Our other tables with the certified check and with the paper's filter (the report shows both); GIFs of
 # the five configurations (and, above, of an S-path) come from the certified evaluation.
 for p in configs configs_obstacles more_obstacles generalisation; do

@@ -22,6 +22,8 @@ import shutil
 import sys
 from typing import Optional
 
+import numpy as np
+
 # Table sims rows: (label, agent, filter at evaluation). Agents trained without the filter are
 # evaluated without it, as in the paper.
 SIMS_ROWS = (("Ours", "ours", "paper"), ("Ours, certified filter", "ours", "certified"),
@@ -85,6 +87,16 @@ def load_eval(root: str, agent: str, protocol: str, filt: str) -> Optional[dict]
     return read_eval(d, protocol, filt) if d else None
 
 
+def load_evals(root: str, agent: str, protocol: str, filt: str) -> list:
+    """Seed 0's evaluation, then those of seeds 1, 2, ... (`_seedS`, `jaxform.evaluate --agent-seed S`)
+    up to the first one missing; [] without seed 0's."""
+    d = agent_dir(root, agent)
+    out = []
+    while d and (r := read_eval(d, protocol, filt, len(out))) is not None:
+        out.append(r)
+    return out
+
+
 def training_summary(run: str) -> Optional[dict]:
     """Budget and wall-clock of a training run, from its config and metrics."""
     files = sorted(glob.glob(os.path.join(run, "metrics_seed*.csv")))
@@ -104,21 +116,37 @@ def pct(x) -> str:
 
 
 def sims_cells(res_goal, res_obst, res_path):
+    """Table-sims cells of one evaluation per protocol (None: not run)."""
+    return seed_cells(*([r] if r else [] for r in (res_goal, res_obst, res_path)))
+
+
+def seed_cells(goals: list, obsts: list, paths: list) -> list:
+    """Table-sims cells from each protocol's evaluations, one per trained seed. With one, as evaluated
+    (the S-path's ± is the sd over its tests); with several, the mean ± (population) sd over the seeds."""
+    def spread(xs, fmt, scale=1.0, unit=""):
+        xs = [scale * x for x in xs]
+        if len(xs) == 1:
+            return f"{xs[0]:{fmt}}{unit}"
+        return f"{np.mean(xs):{fmt}} ± {np.std(xs):{fmt}}{unit}"
+
     cells = []
-    for r in (res_goal, res_obst):
-        if r is None:
-            cells += [NOT_RUN] * 3
-        else:
-            row = r["rows"][0]
-            cells += [pct(row["success"]), pct(row["collision"]), pct(row["timeout"])]
-    if res_path is None:
-        cells += [NOT_RUN] * 4
-    else:
-        row = res_path["rows"][0]
+    for rs in (goals, obsts):
+        rows = [r["rows"][0] for r in rs]
+        cells += [spread([row[k] for row in rows], ".1f", 100.0, "%") if rows else NOT_RUN
+                  for k in ("success", "collision", "timeout")]
+    if not paths:
+        return cells + [NOT_RUN] * 4
+    rows = [r["rows"][0] for r in paths]
+    if len(rows) == 1:
+        row = rows[0]
         time_s = "-" if math.isnan(row["time_s"]) else f"{row['time_s']:.1f} ± {row['time_std_s']:.1f}"  # no goal
-        cells += [pct(row["goals_reached"]), time_s,
-                  f"{row['collisions_per_test']:.2f}", f"{row['formation_error_m']:.2f} ± {row['formation_error_std_m']:.2f}"]
-    return cells
+        err = f"{row['formation_error_m']:.2f} ± {row['formation_error_std_m']:.2f}"
+    else:
+        times = [row["time_s"] for row in rows if not math.isnan(row["time_s"])]
+        time_s = spread(times, ".1f") if times else "-"
+        err = spread([row["formation_error_m"] for row in rows], ".2f")
+    return cells + [spread([row["goals_reached"] for row in rows], ".1f", 100.0, "%"), time_s,
+                    spread([row["collisions_per_test"] for row in rows], ".2f"), err]
 
 
 def budget(root: str, agent: str) -> str:
@@ -137,15 +165,22 @@ def sims_table(root: str) -> list:
     head = ["agent", "no obst: success", "colls", "timeout", "with obst: success", "colls", "timeout",
             "S-path: goals", "time (s)", "colls / test", "form. err (m)", "training"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    several = False
     for label, agent, filt in SIMS_ROWS:
         if agent in OPTIONAL_AGENTS and agent_dir(root, agent) is None:
             continue
-        ours = sims_cells(*(load_eval(root, agent, p, filt) for p in ("goal", "goal_obstacles", "spath")))
+        evals = [load_evals(root, agent, p, filt) for p in ("goal", "goal_obstacles", "spath")]
+        ours = seed_cells(*evals)
         paper = PAPER_SIMS[label.split(",")[0]]
         ref = [f"{v}%" for v in paper[0]] + [f"{v}%" for v in paper[1]] + [f"{paper[2][0]}%", str(paper[2][1]),
                                                                           str(paper[2][2]), str(paper[2][3])]
-        cells = [f"**{label}**"] + [f"{o} ({r})" for o, r in zip(ours, ref)] + [budget(root, agent)]
-        lines.append("| " + " | ".join(cells) + " |")
+        n = max(len(e) for e in evals)
+        several |= n > 1
+        cells = [f"**{label}**" + (f" ({n} seeds)" if n > 1 else "")] + [f"{o} ({r})" for o, r in zip(ours, ref)]
+        lines.append("| " + " | ".join(cells + [budget(root, agent)]) + " |")
+    if several:
+        lines += ["", "In a row marked (n seeds), each cell is the mean ± sd over the trained seeds' evaluations "
+                      "(`jaxform.evaluate --agent-seed S`); elsewhere the S-path's ± is the sd over its 120 tests."]
     return lines
 
 

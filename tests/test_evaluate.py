@@ -245,6 +245,16 @@ def test_report_on_a_fake_run_directory(tmp_path):
     fp = [line for line in text2.splitlines() if line.startswith("| **Ours, formation shaping")]
     assert len(fp) == 2 and "50.0% (99.5%)" in fp[1] and "50.0%" not in fp[0]  # the certified row has it
     assert "ours_stage1/eval/goal_paper.json" in text and "hand-written" in text
+    # A second trained seed's evaluation (`--agent-seed 1`) turns the row into the mean ± sd over seeds,
+    # by hand: success (0.5 + 0.7) / 2 = 60.0%, sd 10.0; collisions 25% in both.
+    (root / "ours_stage1" / "eval" / "goal_paper_seed1.json").write_text(json.dumps(
+        {"protocol": "goal", "filter": "paper", "seed": 0, "rows": [dict(row, success=0.7, timeout=0.05)],
+         "agent": "ours_stage1", "agent_seed": 1, "wall_s": 3.0}))
+    text3 = open(report.report(str(root), str(tmp_path / "docs3" / "reproduction.md"), str(notes))).read()
+    ours3 = next(line for line in text3.splitlines() if line.startswith("| **Ours**"))
+    assert ours3.startswith("| **Ours** (2 seeds) | 60.0 ± 10.0% (99.5%) | 25.0 ± 0.0% (0%) | 15.0 ± 10.0% (0.5%) |")
+    assert "not run" in ours3 and "mean ± sd over the trained seeds" in text3
+    assert "mean ± sd over the trained seeds" not in text
     configs = text.split("## Table configs")[1].split("## Table config_obst")[0]
     assert configs.index("`configs_certified.json`") < configs.index("`configs_paper.json`")
     assert configs.count("| no obstacles | 50.0% | 25.0% | 25.0% |") == 2
