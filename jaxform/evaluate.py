@@ -258,7 +258,12 @@ def policy_and_sections(run: str, config: Optional[str] = None, overrides=(), ch
         return act, sections, os.path.join(sections["train"].out, run)
     from .policy import actor_fn, load_params
 
-    params, sections = load_params(run, seed=agent_seed, checkpoint=checkpoint)
+    try:
+        params, sections = load_params(run, seed=agent_seed, checkpoint=checkpoint)
+    except cfg_mod.ConfigError as e:  # named as this function's (and the CLI's) argument
+        if e.key != "seed":
+            raise
+        raise cfg_mod.ConfigError("agent_seed", e.reason) from None
     if overrides:
         # The actor's shape comes from the run: only the env, filter and train sections may change.
         for text in overrides:

@@ -35,7 +35,8 @@ def load_params(run_dir: str, seed: int = 0, checkpoint: int | None = None):
     sections = train.load_sections(run_dir)
     n = sections["train"].seeds
     if not 0 <= seed < n:
-        raise ConfigError("seed", f"{run_dir} has {n} trained seed{'s' if n > 1 else ''} (0 to {n - 1}), got {seed}")
+        has = f"{n} trained seeds (0 to {n - 1})" if n > 1 else "1 trained seed (0)"
+        raise ConfigError("seed", f"{run_dir} has {has}, got {seed}")
     if checkpoint is None:
         path = train.latest_checkpoint(run_dir)
         if path is None:

@@ -229,7 +229,9 @@ def test_evaluate_each_trained_seed(runs, capsys):
     assert not os.path.exists(os.path.join(run, "eval", "goal_off.json"))  # seed 0's name is left alone
     capsys.readouterr()
     assert evaluate.main(args + ["--agent-seed", "2"]) == 2
-    assert "seed: " in (err := capsys.readouterr().err) and "2 trained seeds (0 to 1), got 2" in err
+    assert "agent_seed: " in (err := capsys.readouterr().err) and "2 trained seeds (0 to 1), got 2" in err
+    with pytest.raises(config.ConfigError, match=r"seed: .* has 2 trained seeds \(0 to 1\), got -1"):
+        policy.load_params(run, seed=-1)
     with pytest.raises(config.ConfigError, match="agent_seed"):
         evaluate.policy_and_sections("dmpc", agent_seed=1)
 
