@@ -63,20 +63,17 @@ def spread(records: list) -> dict:
             "mean_sd": out}
 
 
-def spread_row(sp: dict) -> str:
-    def pm(p, k, scale=100.0, unit="%", fmt=".1f"):
-        mu, sd = sp["mean_sd"][p][k]
-        return f"{scale * mu:{fmt}} ± {scale * sd:{fmt}}{unit}"
+def spread_row(sp: dict, records: list) -> str:
+    """The mean ± sd row of `spread(records)`, its table-sims cells formatted as the report's."""
+    from jaxform.report import seed_cells
 
     m = sp["mean_sd"]
-    single = [" / ".join(pm(p, k) for k in ("success", "collision", "timeout")) if m[p] else "not run"
-              for p in ("goal", "goal_obstacles")]
-    path = (" / ".join([pm("spath", "goals_reached"), pm("spath", "time_s", 1.0, ""),
-                        pm("spath", "collisions_per_test", 1.0, "", ".2f"), pm("spath", "formation_error_m", 1.0, "", ".2f")])
-            if m["spath"] else "not run")
-    stuck = ", ".join(pm(p, "stuck") if m[p] else "not run" for p in ("goal", "goal_obstacles"))
+    cells = seed_cells(*([{"rows": [r["rows"][p]]} for r in records] if m[p] else [] for p in PROTOCOLS))
+    groups = [" / ".join(c) if m[p] else "not run" for p, c in zip(PROTOCOLS, (cells[0:3], cells[3:6], cells[6:10]))]
+    stuck = ", ".join(f"{100 * m[p]['stuck'][0]:.1f} ± {100 * m[p]['stuck'][1]:.1f}%" if m[p] else "not run"
+                      for p in ("goal", "goal_obstacles"))
     seeds = ",".join(str(s) for s in sp["agent_seeds"])
-    return f"| {sp['run']}, seeds {seeds}: mean ± sd | | | {single[0]} | {single[1]} | {path} | {stuck} | |"
+    return f"| {sp['run']}, seeds {seeds}: mean ± sd | | | {' | '.join(groups)} | {stuck} | |"
 
 
 def markdown_row(rec: dict, label: str = "") -> str:
@@ -116,7 +113,7 @@ def main(argv=None):
             print(markdown_row(rec, rec["run"] if len(seeds) == 1 else f"{rec['run']}, seed {rec['agent_seed']}"))
         if len(seeds) > 1:
             spreads.append(spread(recs))
-            print(spread_row(spreads[-1]))
+            print(spread_row(spreads[-1], recs))
         records += recs
     return write_results(args.name, records, {"spread": spreads} if spreads else None)
 

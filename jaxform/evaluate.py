@@ -38,6 +38,7 @@ import numpy as np
 from . import config as cfg_mod
 from . import env
 from .env.params import STARTS
+from .report import seed_tag
 from .safety.shield import filter_actions, init_track, point_velocities
 
 PROTOCOLS = ("goal", "goal_obstacles", "spath", "configs", "configs_obstacles", "more_obstacles", "generalisation")
@@ -298,8 +299,8 @@ def evaluate_run(run: str, protocol: str = "goal", episodes: Optional[int] = Non
     if write:
         d = os.path.join(out, "eval")
         os.makedirs(d, exist_ok=True)
-        seed_tag = f"_seed{agent_seed}" if agent_seed else ""
-        stem = os.path.join(d, f"{protocol}_{fp.mode}" + ("" if checkpoint is None else f"_it{checkpoint}") + seed_tag
+        tag = seed_tag(agent_seed)
+        stem = os.path.join(d, f"{protocol}_{fp.mode}" + ("" if checkpoint is None else f"_it{checkpoint}") + tag
                             + "".join("_" + re.sub(r"[^A-Za-z0-9._=-]", "-", o) for o in tagged))
         with open(stem + ".json", "w") as f:
             json.dump({k: v for k, v in res.items() if k != "records"}, f, indent=2)
@@ -307,8 +308,7 @@ def evaluate_run(run: str, protocol: str = "goal", episodes: Optional[int] = Non
             f.write(markdown(res))
         res["paths"] = [stem + ".json", stem + ".md"]
         if render:
-            res["paths"] += render_episodes(d, act, protocol, sections["env"], fp, render, seed, steps, episodes,
-                                            seed_tag)
+            res["paths"] += render_episodes(d, act, protocol, sections["env"], fp, render, seed, steps, episodes, tag)
     return res
 
 

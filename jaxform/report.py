@@ -70,10 +70,16 @@ def agent_dir(root: str, agent: str) -> Optional[str]:
     return None
 
 
+def seed_tag(agent_seed: int) -> str:
+    """The part of an evaluation's file names that names the trained seed: none for seed 0, so that a
+    one-seed run's files keep their names; `_seedS` otherwise."""
+    return f"_seed{agent_seed}" if agent_seed else ""
+
+
 def read_eval(run: str, protocol: str, filt: str, agent_seed: int = 0) -> Optional[dict]:
     """`run/eval/<protocol>_<filt>[_seed<agent_seed>].json` as written by `jaxform.evaluate`, with its path;
     None if absent."""
-    path = os.path.join(run, "eval", f"{protocol}_{filt}" + (f"_seed{agent_seed}" if agent_seed else "") + ".json")
+    path = os.path.join(run, "eval", f"{protocol}_{filt}{seed_tag(agent_seed)}.json")
     if not os.path.exists(path):
         return None
     with open(path) as f:
