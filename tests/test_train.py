@@ -280,6 +280,39 @@ def test_plot_draws_mean_and_std_over_seeds(tmp_path):
     assert os.path.getsize(out) > 1000
 
 
+def test_seed_summary_on_fake_metrics(tmp_path):
+    """benchmarks/seed_summary.py: each seed's collisions in all, per half and in the first row, its
+    tail formation error and the episodes until the smoothed error is below 1.0 m, computed by hand."""
+    import sys
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
+    import seed_summary
+
+    run = tmp_path / "fake_stage1"
+    run.mkdir()
+    fe = [3.0, 2.0, 1.5, 0.8, 0.4]
+    for s, collisions in enumerate([(5, 3, 2, 1, 0), (9, 1, 0, 2, 0)]):
+        rows = [",".join(train.COLUMNS)]
+        rows += [",".join(str(v) for v in (1000 * (i + 1), 64000 * (i + 1), 10, -5, 1, fe[i], c, 0, 0, 1, 1, 0.2, i, 0))
+                 for i, c in enumerate(collisions)]
+        (run / f"metrics_seed{s}.csv").write_text("\n".join(rows) + "\n")
+    path = seed_summary.main([str(run), "--name", str(tmp_path / "summary")])
+    rec = json.load(open(path))["records"][0]
+    # Five rows: the first half is rows 0-1, the second rows 2-4.
+    assert [(x["collisions"], x["collisions_first_half"], x["collisions_second_half"], x["collisions_first_row"])
+            for x in rec["seeds"]] == [(11, 8, 3, 5), (12, 10, 2, 9)]
+    assert rec["mean_sd"]["collisions_first_half"] == pytest.approx([9.0, 1.0])
+    # The tail is the last row (10% of 5 rows, at least one); the 5-row moving average "same" of fe is
+    # 2.17, 1.83, 1.54, 1.18, 0.90: first below 1.0 m at the fifth row, after 5 x 10 episodes.
+    assert rec["seeds"][0]["formation_error_last10"] == pytest.approx(0.4)
+    assert rec["seeds"][0]["episodes_to_1m"] == 50 and rec["seeds"][0]["episodes_to_0.5m"] is None
+    # --rows 2: only the first two rows, halves of one row each.
+    rec = json.load(open(seed_summary.main([str(run), "--rows", "2", "--name", str(tmp_path / "s2")])))["records"][0]
+    assert [(x["collisions_first_half"], x["collisions_second_half"]) for x in rec["seeds"]] == [(5, 3), (9, 1)]
+    with pytest.raises(SystemExit, match="not a training run"):
+        seed_summary.main([str(tmp_path / "missing")])
+
+
 def test_critic_learns_terminal_rewards():
     """With every transition terminal, the soft Bellman target is the reward itself: a few hundred
     updates must bring both critics close to it (the loss falls by orders of magnitude)."""
