@@ -194,9 +194,10 @@ def markdown(result: dict) -> str:
 
 
 def render_episodes(out_dir: str, act: Callable, protocol: str, p, fp, k: int, seed: int, steps: int, episodes=None,
-                    tag: str = ""):
-    """GIFs of the first k episodes of every case, replayed with the same keys as the evaluation; `tag` ends
-    each file name (the agent's seed, so that one seed's GIFs do not replace another's)."""
+                    stem: str = ""):
+    """GIFs of the first k episodes of every case, replayed with the same keys as the evaluation, named
+    STEM_CASE_EPISODE.gif: the stem of the evaluation's JSON (protocol, filter, checkpoint, agent seed,
+    overrides), so that a render under one filter or seed does not replace another's."""
     from . import render
 
     paths = []
@@ -204,7 +205,7 @@ def render_episodes(out_dir: str, act: Callable, protocol: str, p, fp, k: int, s
         keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), i), case.episodes)
         for e in range(min(k, case.episodes)):
             states, horizons, n = replay(keys[e], act, case, fp, e)
-            name = f"{protocol}_{case.label.replace(' ', '_')}_{e}{tag}.gif"
+            name = f"{stem or protocol}_{case.label.replace(' ', '_')}_{e}.gif"
             paths.append(render.save_gif(os.path.join(out_dir, name), jax.tree.map(lambda x: x[: n + 1], states),
                                          case.params, horizons=horizons[:n + 1], every=2))
     return paths
@@ -308,7 +309,8 @@ def evaluate_run(run: str, protocol: str = "goal", episodes: Optional[int] = Non
             f.write(markdown(res))
         res["paths"] = [stem + ".json", stem + ".md"]
         if render:
-            res["paths"] += render_episodes(d, act, protocol, sections["env"], fp, render, seed, steps, episodes, tag)
+            res["paths"] += render_episodes(d, act, protocol, sections["env"], fp, render, seed, steps, episodes,
+                                          os.path.basename(stem))
     return res
 
 
