@@ -1,6 +1,7 @@
 """Table-sims cells of several trained runs side by side, from their evaluation JSONs.
 
     python benchmarks/eval_summary.py RUN [RUN ...] [--filter paper] [--name formation_finetune] [--agent-seeds 0,1,2]
+        [--set SECTION.KEY=VALUE ...]
 
 For each run: its training budget and wall-clock (from its metrics), the shaping weights of its config,
 and the cells of the paper's table sims (goal and goal_obstacles: success / collision / timeout; spath:
@@ -13,6 +14,9 @@ a missing evaluation reads "not run".
 For runs trained with train.seeds > 1, `--agent-seeds 0,1,2` reads each trained seed's evaluation
 (`python -m jaxform.evaluate RUN --agent-seed S`, files `..._FILTER_seedS.json`), gives a row per seed and
 one more per run with the mean ± (population) standard deviation over those seeds.
+
+`--set SECTION.KEY=VALUE` reads the evaluations run with those overrides instead (`jaxform.evaluate ...
+--set filter.solver=exact` writes `..._FILTER[_seedS]_filter.solver=exact.json`), in the order given there.
 """
 
 from __future__ import annotations
@@ -38,15 +42,16 @@ SPREAD = {"goal": ("success", "collision", "timeout", "stuck"), "goal_obstacles"
           "spath": ("goals_reached", "time_s", "collisions_per_test", "formation_error_m")}
 
 
-def summarise(run: str, filt: str, agent_seed: int = 0) -> dict:
+def summarise(run: str, filt: str, agent_seed: int = 0, overrides=()) -> dict:
     from jaxform.env import EnvParams
     from jaxform.report import read_eval, sims_cells, training_summary
 
-    res = {p: read_eval(run, p, filt, agent_seed) for p in PROTOCOLS}
+    res = {p: read_eval(run, p, filt, agent_seed, overrides) for p in PROTOCOLS}
     with open(os.path.join(run, "config.yaml")) as f:
         env = yaml.safe_load(f).get("env", {})
     shaping = ("w_progress", "w_formation_progress", "w_formation")  # a key the config omits has its default
-    return {"run": run, "agent_seed": agent_seed, "filter": filt, "training": training_summary(run),
+    return {"run": run, "agent_seed": agent_seed, "filter": filt, "overrides": list(overrides),
+            "training": training_summary(run),
             "shaping": {k: env.get(k, getattr(EnvParams(), k)) for k in shaping},
             "cells": sims_cells(*res.values()),
             "rows": {p: (r["rows"][0] if r else None) for p, r in res.items()}}
@@ -95,6 +100,8 @@ def main(argv=None):
     ap.add_argument("--name", default="eval_summary")
     ap.add_argument("--agent-seeds", default="0", metavar="S,S,...",
                     help="the trained seeds whose evaluations to read (default 0); more than one adds a mean ± sd row")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="read the evaluations run with these --set overrides")
     args = ap.parse_args(argv)
     missing = [r for r in args.runs if not os.path.exists(os.path.join(r, "config.yaml"))]
     if missing:
@@ -108,7 +115,7 @@ def main(argv=None):
     print("| " + " | ".join(HEADER) + " |\n|" + "---|" * len(HEADER))
     records, spreads = [], []
     for run in args.runs:
-        recs = [summarise(run, args.filter, s) for s in seeds]
+        recs = [summarise(run, args.filter, s, args.set) for s in seeds]
         for rec in recs:
             print(markdown_row(rec, rec["run"] if len(seeds) == 1 else f"{rec['run']}, seed {rec['agent_seed']}"))
         if len(seeds) > 1:

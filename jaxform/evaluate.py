@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import re
 import sys
 import time
 from dataclasses import dataclass
@@ -38,7 +37,7 @@ import numpy as np
 from . import config as cfg_mod
 from . import env
 from .env.params import STARTS
-from .report import seed_tag
+from .report import overrides_tag, seed_tag
 from .safety.shield import filter_actions, init_track, point_velocities
 
 PROTOCOLS = ("goal", "goal_obstacles", "spath", "configs", "configs_obstacles", "more_obstacles", "generalisation")
@@ -302,7 +301,7 @@ def evaluate_run(run: str, protocol: str = "goal", episodes: Optional[int] = Non
         os.makedirs(d, exist_ok=True)
         tag = seed_tag(agent_seed)
         stem = os.path.join(d, f"{protocol}_{fp.mode}" + ("" if checkpoint is None else f"_it{checkpoint}") + tag
-                            + "".join("_" + re.sub(r"[^A-Za-z0-9._=-]", "-", o) for o in tagged))
+                            + overrides_tag(tagged))
         with open(stem + ".json", "w") as f:
             json.dump({k: v for k, v in res.items() if k != "records"}, f, indent=2)
         with open(stem + ".md", "w") as f:

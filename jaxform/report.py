@@ -18,6 +18,7 @@ import json
 import math
 import os
 import platform
+import re
 import shutil
 import sys
 from typing import Optional
@@ -76,10 +77,16 @@ def seed_tag(agent_seed: int) -> str:
     return f"_seed{agent_seed}" if agent_seed else ""
 
 
-def read_eval(run: str, protocol: str, filt: str, agent_seed: int = 0) -> Optional[dict]:
-    """`run/eval/<protocol>_<filt>[_seed<agent_seed>].json` as written by `jaxform.evaluate`, with its path;
-    None if absent."""
-    path = os.path.join(run, "eval", f"{protocol}_{filt}{seed_tag(agent_seed)}.json")
+def overrides_tag(overrides) -> str:
+    """The part of an evaluation's file names that names its `--set` overrides, so that results with
+    overrides do not replace the plain ones: `_KEY=VALUE` each, characters unsafe in a file name as `-`."""
+    return "".join("_" + re.sub(r"[^A-Za-z0-9._=-]", "-", o) for o in overrides)
+
+
+def read_eval(run: str, protocol: str, filt: str, agent_seed: int = 0, overrides=()) -> Optional[dict]:
+    """`run/eval/<protocol>_<filt>[_seed<agent_seed>][_<override>...].json` as written by `jaxform.evaluate`,
+    with its path; None if absent."""
+    path = os.path.join(run, "eval", f"{protocol}_{filt}{seed_tag(agent_seed)}{overrides_tag(overrides)}.json")
     if not os.path.exists(path):
         return None
     with open(path) as f:

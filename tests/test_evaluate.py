@@ -322,3 +322,9 @@ def test_eval_summary_on_a_fake_run_directory(tmp_path, capsys):
     assert sp["mean_sd"]["spath"] is None
     with pytest.raises(SystemExit, match="agent-seeds"):
         eval_summary.main([str(run), "--agent-seeds", "0,x"])
+    # --set reads the evaluation run with that override (the file name jaxform.evaluate gives it), not the plain one.
+    (run / "eval" / "goal_paper_seed1_filter.solver=exact.json").write_text(json.dumps({"rows": [dict(row, success=0.9)]}))
+    doc = json.load(open(eval_summary.main([str(run), "--name", str(tmp_path / "exact"), "--agent-seeds", "1",
+                                            "--set", "filter.solver=exact"])))
+    assert doc["records"][0]["rows"]["goal"]["success"] == 0.9 and doc["records"][0]["overrides"] == ["filter.solver=exact"]
+    assert doc["records"][0]["rows"]["goal_obstacles"] is None
