@@ -327,3 +327,28 @@ def test_eval_summary_on_a_fake_run_directory(tmp_path, capsys):
                                             "--set", "filter.solver=exact"])))
     assert doc["records"][0]["rows"]["goal"]["success"] == 0.9 and doc["records"][0]["overrides"] == ["filter.solver=exact"]
     assert doc["records"][0]["rows"]["goal_obstacles"] is None
+
+
+def test_case_summary_over_seeds_by_hand(tmp_path, capsys):
+    """benchmarks/case_summary.py: each case's mean ± population sd over the seeds' evaluation files (with an
+    override's file name), and a clear error for a seed that was not evaluated."""
+    import os
+    import sys
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
+    import case_summary
+
+    run = tmp_path / "r"
+    (run / "eval").mkdir(parents=True)
+    for tag, succ in (("", (0.5, 0.9)), ("_seed1", (0.7, 0.5))):
+        rows = [{"case": c, "success": x, "collision": 0.1, "timeout": 0.9 - x} for c, x in zip(("3 dynamic", "4 dynamic"), succ)]
+        (run / "eval" / f"more_obstacles_certified{tag}_filter.prediction=oracle.json").write_text(json.dumps({"rows": rows}))
+    args = [str(run), "--protocol", "more_obstacles", "--set", "filter.prediction=oracle", "--name", str(tmp_path / "cs")]
+    rec = json.load(open(case_summary.main(args + ["--agent-seeds", "0,1"])))["records"][0]
+    # (0.5 + 0.7) / 2 = 0.6, sd 0.1; (0.9 + 0.5) / 2 = 0.7, sd 0.2
+    assert rec["cases"]["3 dynamic"]["success_mean_sd"] == pytest.approx([0.6, 0.1])
+    assert rec["cases"]["4 dynamic"]["success_mean_sd"] == pytest.approx([0.7, 0.2])
+    assert rec["cases"]["4 dynamic"]["timeout"] == pytest.approx([0.0, 0.4])
+    assert "| 3 dynamic | 60.0 ± 10.0% (50.0, 70.0) |" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match=r"seed\(s\) \[2\]"):
+        case_summary.main(args + ["--agent-seeds", "0,2"])
