@@ -19,7 +19,7 @@ import sys
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from common import write_results  # noqa: E402
+from common import parse_seeds, write_results  # noqa: E402
 
 KEYS = ("success", "collision", "timeout")
 
@@ -39,9 +39,8 @@ def summarise(run: str, protocol: str, filt: str, seeds: list, overrides=()) -> 
         rows = [e["rows"][i] for e in evals]
         if any(r["case"] != row["case"] for r in rows):
             raise SystemExit(f"{run}: the seeds' {protocol} evaluations have different cases")
-        cases[row["case"]] = {k: [float(r[k]) for r in rows] for k in KEYS}
-        cases[row["case"]].update({f"{k}_mean_sd": (float(np.mean(cases[row["case"]][k])), float(np.std(cases[row["case"]][k])))
-                                   for k in KEYS})
+        per_seed = {k: [float(r[k]) for r in rows] for k in KEYS}
+        cases[row["case"]] = {**per_seed, **{f"{k}_mean_sd": (float(np.mean(v)), float(np.std(v))) for k, v in per_seed.items()}}
     return {"run": run, "protocol": protocol, "filter": filt, "agent_seeds": seeds, "overrides": list(overrides),
             "cases": cases}
 
@@ -56,10 +55,7 @@ def main(argv=None):
                     help="read the evaluations run with these --set overrides")
     ap.add_argument("--name", default="case_summary")
     args = ap.parse_args(argv)
-    try:
-        seeds = [int(x) for x in args.agent_seeds.split(",")]
-    except ValueError:
-        raise SystemExit(f"--agent-seeds: expected comma-separated integers, got {args.agent_seeds!r}")
+    seeds = parse_seeds(args.agent_seeds)
     records = [summarise(r, args.protocol, args.filter, seeds, args.set) for r in args.runs]
     print("| run | case | " + " | ".join(f"{k}, seeds {args.agent_seeds}" for k in KEYS) + " |\n|---|---|" + "---|" * len(KEYS))
     for rec in records:

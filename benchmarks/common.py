@@ -43,6 +43,17 @@ def filter_variant(spec: str, base=None):
     return check_filter_params(base.replace(solver=solver, iterations=int(k), **kw))
 
 
+def parse_seeds(text: str) -> list:
+    """The trained seeds of `--agent-seeds S,S,...`: distinct integers >= 0, or SystemExit saying why."""
+    try:
+        seeds = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise SystemExit(f"--agent-seeds: expected comma-separated integers, got {text!r}")
+    if min(seeds) < 0 or len(set(seeds)) != len(seeds):
+        raise SystemExit(f"--agent-seeds: expected distinct seeds >= 0, got {text!r}")
+    return seeds
+
+
 def write_results(name: str, records: list, extra: dict | None = None) -> str:
     out_dir = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
     os.makedirs(out_dir, exist_ok=True)

@@ -29,7 +29,7 @@ import numpy as np
 import yaml
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from common import write_results  # noqa: E402
+from common import parse_seeds, write_results  # noqa: E402
 
 PROTOCOLS = ("goal", "goal_obstacles", "spath")
 HEADER = ("run", "w_formation_progress", "training", "goal: success / coll / timeout", "obstacles: success / coll / timeout",
@@ -106,12 +106,7 @@ def main(argv=None):
     missing = [r for r in args.runs if not os.path.exists(os.path.join(r, "config.yaml"))]
     if missing:
         raise SystemExit(f"not a training run (no config.yaml): {', '.join(missing)}")
-    try:
-        seeds = [int(x) for x in args.agent_seeds.split(",")]
-    except ValueError:
-        raise SystemExit(f"--agent-seeds: expected comma-separated integers, got {args.agent_seeds!r}")
-    if min(seeds) < 0 or len(set(seeds)) != len(seeds):
-        raise SystemExit(f"--agent-seeds: expected distinct seeds >= 0, got {args.agent_seeds!r}")
+    seeds = parse_seeds(args.agent_seeds)
     print("| " + " | ".join(HEADER) + " |\n|" + "---|" * len(HEADER))
     records, spreads = [], []
     for run in args.runs:

@@ -193,7 +193,7 @@ def markdown(result: dict) -> str:
 
 
 def render_episodes(out_dir: str, act: Callable, protocol: str, p, fp, k: int, seed: int, steps: int, episodes=None,
-                    stem: str = ""):
+                    *, stem: str):
     """GIFs of the first k episodes of every case, replayed with the same keys as the evaluation, named
     STEM_CASE_EPISODE.gif: the stem of the evaluation's JSON (protocol, filter, checkpoint, agent seed,
     overrides), so that a render under one filter or seed does not replace another's."""
@@ -204,7 +204,7 @@ def render_episodes(out_dir: str, act: Callable, protocol: str, p, fp, k: int, s
         keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), i), case.episodes)
         for e in range(min(k, case.episodes)):
             states, horizons, n = replay(keys[e], act, case, fp, e)
-            name = f"{stem or protocol}_{case.label.replace(' ', '_')}_{e}.gif"
+            name = f"{stem}_{case.label.replace(' ', '_')}_{e}.gif"
             paths.append(render.save_gif(os.path.join(out_dir, name), jax.tree.map(lambda x: x[: n + 1], states),
                                          case.params, horizons=horizons[:n + 1], every=2))
     return paths
@@ -299,9 +299,8 @@ def evaluate_run(run: str, protocol: str = "goal", episodes: Optional[int] = Non
     if write:
         d = os.path.join(out, "eval")
         os.makedirs(d, exist_ok=True)
-        tag = seed_tag(agent_seed)
-        stem = os.path.join(d, f"{protocol}_{fp.mode}" + ("" if checkpoint is None else f"_it{checkpoint}") + tag
-                            + overrides_tag(tagged))
+        stem = os.path.join(d, f"{protocol}_{fp.mode}" + ("" if checkpoint is None else f"_it{checkpoint}")
+                            + seed_tag(agent_seed) + overrides_tag(tagged))
         with open(stem + ".json", "w") as f:
             json.dump({k: v for k, v in res.items() if k != "records"}, f, indent=2)
         with open(stem + ".md", "w") as f:
@@ -309,7 +308,7 @@ def evaluate_run(run: str, protocol: str = "goal", episodes: Optional[int] = Non
         res["paths"] = [stem + ".json", stem + ".md"]
         if render:
             res["paths"] += render_episodes(d, act, protocol, sections["env"], fp, render, seed, steps, episodes,
-                                          os.path.basename(stem))
+                                            stem=os.path.basename(stem))
     return res
 
 
