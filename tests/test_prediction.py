@@ -96,12 +96,12 @@ def test_oracle_velocities_by_hand(state_factory):
     np.testing.assert_allclose(np.asarray(look(s2)[1])[1, 2], [0.5, 0.0], atol=1e-6)
 
 
-def dodge_scene(state_factory, fp: FilterParams):
+def dodge_scene(state_factory, fp: FilterParams, circles=()):
     """Robot 0 of a formation stands still (its policy asks a = 0) while a dynamic cylinder drives
     straight at it from the side at 0.3 m/s. Returns per-step (hit, robot 0's fallback index)."""
-    p = env.EnvParams(n_robots=3, n_static_max=0, n_dynamic_max=1, max_steps=200, stuck_ends=False)
+    p = env.EnvParams(n_robots=3, n_static_max=len(circles), n_dynamic_max=1, max_steps=200, stuck_ends=False)
     pose = [[0.0, 0.0, 0.0], [-1.0, 0.6, 0.0], [-1.0, -0.6, 0.0]]
-    s = state_factory(p, pose, target=(-3.5, 3.5), dynamic=[(0.0, 2.0, 0.2, 0.0, -0.3)])
+    s = state_factory(p, pose, target=(-3.5, 3.5), circles=circles, dynamic=[(0.0, 2.0, 0.2, 0.0, -0.3)])
 
     @jax.jit
     def go(s):
@@ -126,6 +126,75 @@ def test_the_dodge_steps_out_of_the_way(state_factory):
     assert not hit.any() and (fallback == 3).any()
 
 
+def test_the_dodge_on_every_return_sees_past_the_nearest_point(state_factory):
+    """A static cylinder 0.3 m from robot 0 holds its nearest obstacle point while the dynamic one comes:
+    the dodge on the nearest point sees a still world until the body is the nearest, too late; the
+    dodge on every return (dodge_rays) steps aside in time."""
+    behind = [(0.0, -0.45, 0.15)]  # its surface 0.3 m below robot 0, on the side away from the body
+    hit, _ = dodge_scene(state_factory, FilterParams(mode="certified", prediction="oracle"), behind)
+    assert hit.any()
+    hit, fallback = dodge_scene(state_factory, FilterParams(mode="certified", prediction="oracle", dodge_rays=True,
+                                                            dodge_steps=30), behind)
+    assert not hit.any() and (fallback == 3).any()
+
+
+def test_oracle_ray_velocities_by_hand(state_factory):
+    """Each return's velocity is that of the moving body it lies on, by exact ray geometry: the
+    dynamic cylinder's, a non-neighbour robot's (its last speed along its heading), and 0 on the
+    static cylinder, on the neighbours and where the ray hits nothing."""
+    from jaxform.env.geometry import ray_directions
+    from jaxform.safety.shield import oracle_ray_velocities
+
+    p = env.EnvParams(n_robots=4, n_static_max=1, n_dynamic_max=1)
+    pose = np.array([[0.0, 0.0, 0.3], [0.0, 1.2, 0.5], [-0.9, -0.9, 1.0], [-1.2, 0.0, -2.0]])
+    prev = np.array([[0.1, 0.0], [0.4, 0.2], [0.6, 0.0], [0.3, -0.1]])
+    circles, dyn = [(0.3, -0.7, 0.2)], [(0.7, 0.2, 0.25, 0.2, -0.1)]
+    s = state_factory(p, pose, circles=circles, dynamic=dyn, prev_action=prev)
+    obs = observe(s, p, scan(s, p))[0]
+    vel = np.asarray(jax.jit(lambda s, o: oracle_ray_velocities(s, o, p))(s, obs))  # (4, 40, 2)
+    assert vel.shape == (4, p.n_rays, 2)
+    ranges = np.asarray(obs[0, : p.n_rays])
+    hits = pose[0, :2] + ranges[:, None] * np.asarray(ray_directions(jnp.float32(pose[0, 2]), p.n_rays))  # robot 0's returns
+    on = lambda c, r: np.abs(np.linalg.norm(hits - c, axis=1) - r) < 1e-3  # noqa: E731
+    on_dyn, on_static = on(dyn[0][:2], dyn[0][2]), on(circles[0][:2], circles[0][2])
+    on_robot2, on_nbrs = on(pose[2, :2], p.robot_radius), on(pose[1, :2], p.robot_radius) | on(pose[3, :2], p.robot_radius)
+    assert on_dyn.sum() >= 3 and on_static.sum() >= 2 and on_robot2.sum() >= 1 and on_nbrs.sum() >= 2
+    np.testing.assert_allclose(vel[0, on_dyn], np.tile([0.2, -0.1], (on_dyn.sum(), 1)), atol=1e-6)
+    robot2 = prev[2, 0] * np.array([np.cos(pose[2, 2]), np.sin(pose[2, 2])])
+    np.testing.assert_allclose(vel[0, on_robot2], np.tile(robot2, (on_robot2.sum(), 1)), atol=1e-6)
+    rest = ~on_dyn & ~on_robot2
+    assert np.all(vel[0, rest] == 0.0)  # the static cylinder, the neighbours (ring 3 and 1), the walls
+    # and as the last R rows of point_velocities with dodge_rays, after the three points
+    fp = FilterParams(mode="certified", prediction="oracle", dodge_rays=True)
+    both = np.asarray(jax.jit(lambda s, o: point_velocities(fp, p, s, o)[0])(s, obs))
+    assert both.shape == (4, 3 + p.n_rays, 2)
+    np.testing.assert_allclose(both[:, 3:], vel)
+    np.testing.assert_allclose(both[:, :3], np.asarray(oracle_velocities(s, obs, p)))
+
+
+def test_the_dodge_scores_the_nearest_moving_returns():
+    """With more returns than dodge_points, scoring only the nearest moving ones gives what scoring
+    every return gives when no more than dodge_points of them move."""
+    from jaxform.safety.certify import certify
+
+    n, r = 64, 40
+    key = jax.random.split(jax.random.PRNGKey(2), 4)
+    ranges = jax.random.uniform(key[0], (n, r), minval=0.25, maxval=1.5)
+    a = jax.random.uniform(key[1], (n, 2), minval=jnp.array([0.0, -0.75]), maxval=jnp.array([0.75, 0.75]))
+    pose = jnp.zeros((n, 3))
+    ang = jnp.arange(r) * (2 * jnp.pi / r)
+    points = ranges[..., None] * jnp.stack([jnp.cos(ang), jnp.sin(ang)], -1)  # (n, r, 2) the returns
+    moving = jax.random.uniform(key[2], (n, r)) < 0.12  # ~5 of 40 move
+    moving = moving & (jnp.cumsum(moving, 1) <= 8)
+    vel = jnp.where(moving[..., None], -0.3 * points / ranges[..., None], 0.0)  # coming straight on
+    go = lambda fp: jax.jit(jax.vmap(lambda a, rr, t: certify(a, rr, fp, t)))(a, ranges, (pose, points, vel))  # noqa: E731
+    fp = FilterParams(mode="certified", prediction="oracle", dodge_rays=True, dodge_steps=30)
+    every, nearest = go(fp.replace(dodge_points=r)), go(fp)
+    np.testing.assert_array_equal(np.asarray(every[1]), np.asarray(nearest[1]))
+    np.testing.assert_allclose(np.asarray(every[0]), np.asarray(nearest[0]))
+    assert np.any(np.asarray(nearest[1]) == 3)
+
+
 def test_the_dodge_keeps_the_guarantee_and_cuts_the_hits():
     """Robots that stand still among 4 dynamic obstacles (the proposal the check cannot save): with
     the dodge, still no collision while moving and none with walls or robots, and far fewer robots
@@ -135,15 +204,23 @@ def test_the_dodge_keeps_the_guarantee_and_cuts_the_hits():
     go = jax.jit(run, static_argnums=(1, 2, 3, 4, 5))
     plain = go(jax.random.PRNGKey(3), p, FilterParams(mode="certified"), "still", 64, 200)
     dodge = go(jax.random.PRNGKey(3), p, FilterParams(mode="certified", prediction="oracle"), "still", 64, 200)
-    assert not np.any(np.asarray(dodge["hit_while_moving"]))
-    assert not np.any(np.asarray(dodge["wall"]) | np.asarray(dodge["robot"]))
+    rays = go(jax.random.PRNGKey(3), p, FilterParams(mode="certified", prediction="oracle", dodge_rays=True,
+                                                     dodge_steps=30), "still", 64, 200)
+    for out in (dodge, rays):
+        assert not np.any(np.asarray(out["hit_while_moving"]))
+        assert not np.any(np.asarray(out["wall"]) | np.asarray(out["robot"]))
     hits, dodged = np.sum(np.asarray(plain["obstacle"])), np.sum(np.asarray(dodge["obstacle"]))
     assert hits >= 15 and dodged < 0.25 * hits
+    assert np.sum(np.asarray(rays["obstacle"])) < 0.5 * dodged  # every return, over 3 s: half the hits again, at least
 
 
 def test_prediction_errors():
     with pytest.raises(config.ConfigError, match="filter.prediction: must be one of"):
         config.load_dict({"filter": {"prediction": "kalman"}})
+    with pytest.raises(config.ConfigError, match="filter.dodge_rays: needs filter.prediction: oracle"):
+        config.load_dict({"filter": {"prediction": "scan", "dodge_rays": True}})
+    with pytest.raises(config.ConfigError, match="filter.dodge_points: must be at least 1"):
+        config.load_dict({"filter": {"prediction": "oracle", "dodge_rays": True, "dodge_points": 0}})
     p = env.EnvParams()
     obs, s = jax.jit(env.reset, static_argnums=1)(jax.random.PRNGKey(0), p)
     fp = FilterParams(prediction="oracle")
@@ -172,7 +249,7 @@ def test_the_dodge_leaves_static_points_to_the_bound():
     pose = jnp.zeros((64, 3))
     point = jnp.stack([ranges[:, 0], jnp.zeros(64)], -1)  # the return straight ahead, 0.2-1.0 m away
     plain = jax.jit(jax.vmap(lambda a, r: certify(a, r, fp)))(a, ranges)
-    still = jax.jit(jax.vmap(lambda a, r, t: certify(a, r, fp, t)))(a, ranges, (pose, point, jnp.zeros((64, 2))))
+    still = jax.jit(jax.vmap(lambda a, r, t: certify(a, r, fp, t)))(a, ranges, (pose, point[:, None], jnp.zeros((64, 1, 2))))
     np.testing.assert_array_equal(np.asarray(plain[0]), np.asarray(still[0]))
-    moving = jax.jit(jax.vmap(lambda a, r, t: certify(a, r, fp, t)))(a, ranges, (pose, point, jnp.tile(jnp.array([-0.3, 0.0]), (64, 1))))
+    moving = jax.jit(jax.vmap(lambda a, r, t: certify(a, r, fp, t)))(a, ranges, (pose, point[:, None], jnp.tile(jnp.array([-0.3, 0.0]), (64, 1, 1))))
     assert np.any(np.asarray(moving[1]) == 3)  # and the same returns coming closer make some robots dodge

@@ -16,11 +16,11 @@ So clearance(p') >= min_j |x - p'| - rho - corner_margin - other_speed dt.
 
 The dodge (with `filter.prediction` oracle or scan, beyond the paper): the bound keeps a robot that moves
 safe, but a robot held in place can still be driven into by a body that does not yield. Given the
-velocity of the body under the nearest obstacle point, each candidate action is held for dodge_steps
-and scored by its smallest predicted distance to that point moving at constant velocity. When that body
-moves and the chosen action's score falls below collision_dist + dodge_margin, the certified candidate
-with the best score is sent instead. Every candidate sent is still certified (or a turn in place), so
-the guarantee holds.
+velocity of the body under the nearest obstacle point (or, with dodge_rays, under each return), each
+candidate action is held for dodge_steps and scored by its smallest predicted distance to those points
+that move, at constant velocity. When the chosen action's score falls below collision_dist +
+dodge_margin, the certified candidate with the best score is sent instead. Every candidate sent is still
+certified (or a turn in place), so the guarantee holds.
 """
 
 from __future__ import annotations
@@ -52,15 +52,18 @@ def clearance_bound(ranges: jax.Array, v: jax.Array, p: FilterParams) -> jax.Arr
     return jnp.min(d) - p.body_radius - p.corner_margin - p.other_speed * p.dt
 
 
-def predicted_gap(pose: jax.Array, actions: jax.Array, point: jax.Array, velocity: jax.Array, p: FilterParams):
+def predicted_gap(pose: jax.Array, actions: jax.Array, points: jax.Array, velocities: jax.Array, p: FilterParams):
     """(K,) smallest distance over the next dodge_steps between the robot at pose (3,) holding each
-    of actions (K, 2) and point (2,) moving at velocity (2,)."""
+    of actions (K, 2) and the points (P, 2) that move, each at its velocity (P, 2); inf if none moves
+    (near a static point the bound alone keeps the robot safe)."""
     steps = p.dodge_steps
-    k = jnp.arange(1, steps + 1, dtype=pose.dtype)[:, None] * p.dt  # (S, 1)
-    where = point + k * velocity  # (S, 2)
+    k = jnp.arange(1, steps + 1, dtype=pose.dtype)[:, None, None] * p.dt  # (S, 1, 1)
+    where = points[None] + k * velocities[None]  # (S, P, 2)
     xs = jax.vmap(lambda u: rollout(pose, jnp.broadcast_to(u, (steps, 2)), p.dt)[1:, :2])(actions)  # (K, S, 2)
-    gap = xs - where
-    return jnp.min(jnp.sqrt(jnp.sum(gap * gap, -1) + 1e-12), -1)
+    gap = xs[:, :, None, :] - where[None]  # (K, S, P, 2)
+    dist = jnp.sqrt(jnp.sum(gap * gap, -1) + 1e-12)
+    moves = jnp.sum(velocities * velocities, -1) > 1e-4  # (P,)
+    return jnp.min(jnp.where(moves, dist, jnp.inf), (-2, -1))
 
 
 def dodge_candidates(a: jax.Array, p: FilterParams) -> jax.Array:
@@ -80,8 +83,9 @@ def certify(a: jax.Array, ranges: jax.Array, p: FilterParams, threat=None):
     forward moves it off the shell the check keeps around every return, and the policy steers on from
     there. Turning as the policy asked instead left 14.9% of 1,000 trials among cylinders stuck, the policy
     turning left and right in front of the obstacle (docs/safety.md).
-    threat: None, or (pose (3,), point (2,), velocity (2,)) of the nearest obstacle point, for the dodge
-    (module docstring).
+    threat: None, or (pose (3,), points (P, 2), velocities (P, 2)): the nearest obstacle point (P = 1) or
+    every return (filter.dodge_rays) and the velocities of the bodies under them, for the dodge (module
+    docstring).
     Returns (action (2,), fallback index: 0 = `a`, 1 half speed, 2 the turn in place, 3 a dodge).
     """
     n_rays = ranges.shape[0]
@@ -93,13 +97,17 @@ def certify(a: jax.Array, ranges: jax.Array, p: FilterParams, threat=None):
     k = jnp.argmax(jnp.append(ok, True))
     if threat is None:
         return candidates[k], k
-    pose, point, velocity = threat
+    pose, points, velocities = threat
+    if points.shape[0] > p.dodge_points:  # score only the nearest returns that move: the cost is K x S x P
+        gap = points - pose[:2]
+        near = jnp.where(jnp.sum(velocities * velocities, -1) > 1e-4, jnp.sum(gap * gap, -1), jnp.inf)  # (P,)
+        pick = jax.lax.top_k(-near, p.dodge_points)[1]
+        points, velocities = points[pick], jnp.where(jnp.isfinite(near[pick])[:, None], velocities[pick], 0.0)
     dodges = dodge_candidates(candidates[k], p)  # (9, 2), the chosen one first
+    gaps = predicted_gap(pose, dodges, points, velocities, p)  # (9,), inf unless a point moves
     # A turn in place keeps the centre; everything that moves it must pass the bound (the chosen one has).
     fine = (dodges[:, 0] <= 0.0) | jax.vmap(lambda c: clearance_bound(ranges, c[0], p) >= p.collision_dist)(dodges)
-    score = jnp.where(fine.at[0].set(True), predicted_gap(pose, dodges, point, velocity, p), -jnp.inf)  # (9,)
+    score = jnp.where(fine.at[0].set(True), gaps, -jnp.inf)  # (9,)
     best = jnp.argmax(score)  # ties keep the chosen action
-    # Only for a body that moves: near a static one the bound alone keeps the robot safe.
-    moving = jnp.sum(velocity * velocity) > 1e-4
-    dodge = moving & (score[0] < p.collision_dist + p.dodge_margin) & (score[best] > score[0])
+    dodge = (score[0] < p.collision_dist + p.dodge_margin) & (score[best] > score[0])
     return jnp.where(dodge, dodges[best], candidates[k]), jnp.where(dodge, 3, k)

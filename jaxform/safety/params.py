@@ -62,6 +62,9 @@ class FilterParams:
     # --- the dodge (certified, with a prediction): step out of the way of a body that moves ---
     dodge_steps: int = struct.field(pytree_node=False, default=10)  # each candidate held this many steps
     dodge_margin: float = 0.1  # m beyond collision_dist: a closer predicted pass makes the robot dodge
+    # oracle only: score the dodge against every return that moves (each ray's body), not the nearest point's
+    dodge_rays: bool = struct.field(pytree_node=False, default=False)
+    dodge_points: int = struct.field(pytree_node=False, default=8)  # with dodge_rays: the nearest moving returns scored
     # --- prediction: scan (tracker.py) ---
     track_steps: int = struct.field(pytree_node=False, default=5)  # k: approach speeds over the last k steps
     track_deadband: float = 0.1  # m/s: slower approaches are the scan's sampling noise, taken as still
@@ -102,6 +105,9 @@ def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParam
     req(p.escape_gain >= 0, "escape_gain", "must be non-negative")
     req(p.dodge_steps >= 1, "dodge_steps", "must be at least 1")
     req(p.dodge_margin >= 0, "dodge_margin", "must be non-negative")
+    req(not p.dodge_rays or p.prediction == "oracle", "dodge_rays",
+        "needs filter.prediction: oracle (the scan tracker follows only the nearest point)")
+    req(p.dodge_points >= 1, "dodge_points", "must be at least 1")
     req(p.track_steps >= 1, "track_steps", "must be at least 1")
     req(p.track_deadband >= 0, "track_deadband", "must be non-negative")
     req(p.track_max_speed > p.track_deadband, "track_max_speed", "must exceed track_deadband")

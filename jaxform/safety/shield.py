@@ -14,6 +14,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from ..env.geometry import ray_directions
 from ..env.observation import neighbours, perceived_points
 from ..env.params import EnvParams
 from ..env.state import EnvState
@@ -26,29 +27,55 @@ from .params import FilterParams
 ON_BODY = 0.02  # m: a scan point this close to a moving body's surface lies on it (hits are exact in simulation)
 
 
-def oracle_velocities(state: EnvState, obs: jax.Array, p: EnvParams) -> jax.Array:
-    """(N, 3, 2) world-frame velocities of each robot's two neighbours and of the body under its
-    nearest obstacle point, for one environment. A robot is taken to keep its last applied action's
-    speed along its heading; a dynamic obstacle its velocity; anything else (walls, static obstacles)
-    stands still. The filter predicts them at constant velocity over its horizon."""
+def _moving_velocities(state: EnvState, points: jax.Array, p: EnvParams) -> jax.Array:
+    """(N, P, 2) velocity of the moving body (a dynamic obstacle, or a robot other than robot i) whose
+    surface each of robot i's points (N, P, 2) lies on; 0 on anything else (walls, static obstacles)."""
     pose = state.pose  # (N, 3)
     n = p.n_robots
     vel = state.prev_action[:, :1] * jnp.stack([jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])], -1)  # (N, 2)
-    _, q = perceived_points(obs, pose, p)  # (N, 2) nearest obstacle points
     o = state.obstacles
     centres = jnp.concatenate([o.dyn_pos, pose[:, :2]], 0)  # (M+N, 2) the bodies that move
     radii = jnp.concatenate([o.dyn_r, jnp.full((n,), p.robot_radius)], 0)
     body_vel = jnp.concatenate([o.dyn_vel, vel], 0)
     m = o.dyn_pos.shape[0]
     other = jnp.concatenate([jnp.broadcast_to(o.dyn_mask, (n, m)), ~jnp.eye(n, dtype=bool)], 1)  # (N, M+N) not itself
-    gap = q[:, None, :] - centres[None]  # (N, M+N, 2)
-    surface = jnp.where(other, jnp.sqrt(jnp.sum(gap * gap, -1) + 1e-12) - radii, jnp.inf)  # (N, M+N)
+    gap = points[:, :, None, :] - centres[None, None]  # (N, P, M+N, 2)
+    surface = jnp.where(other[:, None], jnp.sqrt(jnp.sum(gap * gap, -1) + 1e-12) - radii, jnp.inf)  # (N, P, M+N)
     # One-hot of the closest moving body rather than argmin + gather (cf. nmpc.cheapest), summed
     # elementwise: a GPU's default float32 matmul (TF32) would round the velocities (cf. nmpc.pick).
-    near = (surface <= jnp.min(surface, 1, keepdims=True)) & (surface < ON_BODY)  # (N, M+N)
-    w = near / jnp.maximum(jnp.sum(near, 1, keepdims=True), 1)
-    obstacle_vel = jnp.sum(w[:, :, None] * body_vel[None], 1)  # (N, 2); 0 for a static point
-    return jnp.concatenate([vel[neighbours(n)], obstacle_vel[:, None]], 1)
+    near = (surface <= jnp.min(surface, -1, keepdims=True)) & (surface < ON_BODY)  # (N, P, M+N)
+    w = near / jnp.maximum(jnp.sum(near, -1, keepdims=True), 1)
+    return jnp.sum(w[..., None] * body_vel, -2)  # (N, P, 2)
+
+
+def oracle_velocities(state: EnvState, obs: jax.Array, p: EnvParams) -> jax.Array:
+    """(N, 3, 2) world-frame velocities of each robot's two neighbours and of the body under its
+    nearest obstacle point, for one environment. A robot is taken to keep its last applied action's
+    speed along its heading; a dynamic obstacle its velocity; anything else (walls, static obstacles)
+    stands still. The filter predicts them at constant velocity over its horizon."""
+    pose = state.pose  # (N, 3)
+    vel = state.prev_action[:, :1] * jnp.stack([jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])], -1)  # (N, 2)
+    _, q = perceived_points(obs, pose, p)  # (N, 2) nearest obstacle points
+    return jnp.concatenate([vel[neighbours(p.n_robots)], _moving_velocities(state, q[:, None], p)], 1)
+
+
+def ray_points(obs: jax.Array, pose: jax.Array, p: EnvParams) -> jax.Array:
+    """(N, R, 2) world-frame points of each robot's lidar returns (at lidar_max where nothing was hit)."""
+    dirs = jax.vmap(lambda t: ray_directions(t, p.n_rays))(pose[:, 2])  # (N, R, 2)
+    return pose[:, None, :2] + obs[:, : p.n_rays, None] * dirs
+
+
+def oracle_ray_velocities(state: EnvState, obs: jax.Array, p: EnvParams) -> jax.Array:
+    """(N, R, 2) velocity of the moving body under each lidar return (`_moving_velocities`), for the
+    dodge with filter.dodge_rays. Returns on a neighbour (within neighbour_skip of its centre, as the
+    observation's nearest obstacle point skips them) and rays that hit nothing get 0: the neighbours
+    are the NMPC's and run their own check."""
+    pts = ray_points(obs, state.pose, p)  # (N, R, 2)
+    nbr = state.pose[neighbours(p.n_robots), :2]  # (N, 2, 2)
+    gap = pts[:, :, None, :] - nbr[:, None]  # (N, R, 2, 2)
+    on_nbr = jnp.any(jnp.sum(gap * gap, -1) < p.neighbour_skip ** 2, -1)  # (N, R)
+    hit = obs[:, : p.n_rays] < p.lidar_max
+    return jnp.where((hit & ~on_nbr)[..., None], _moving_velocities(state, pts, p), 0.0)
 
 
 def init_track(fp: FilterParams, p: EnvParams, state: EnvState, obs: jax.Array):
@@ -75,7 +102,9 @@ def point_velocities(fp: FilterParams, p: EnvParams, state: EnvState, obs: jax.A
     """What `filter_actions` needs for `fp.prediction`, and the tracker's memory for the next step:
     (None, track) with the points held fixed (the paper); the oracle's or the tracker's (*B, N, 3, 2)
     velocities for states and observations with leading batch dims B. track: `init_track`, then the
-    memory this function returned last step (prediction "scan" only; None otherwise)."""
+    memory this function returned last step (prediction "scan" only; None otherwise). With
+    filter.dodge_rays the velocities are (*B, N, 3 + R, 2): the three points', then each lidar return's
+    (`oracle_ray_velocities`) for the dodge."""
     if fp.prediction == "none" or fp.mode == "off":
         return None, track
     if fp.prediction == "scan":
@@ -84,6 +113,9 @@ def point_velocities(fp: FilterParams, p: EnvParams, state: EnvState, obs: jax.A
                              "point_velocities() returned at the last step")
         f = lambda o, s, t: tracker.scan_velocities(o, s.pose, t, fp, p)  # noqa: E731
         in_axes = (0, 0, 0)
+    elif fp.dodge_rays:  # each return's velocity after the three points
+        f = lambda o, s, t: (jnp.concatenate([oracle_velocities(s, o, p), oracle_ray_velocities(s, o, p)], -2), t)  # noqa: E731
+        in_axes = (0, 0, None)
     else:
         f = lambda o, s, t: (oracle_velocities(s, o, p), t)  # noqa: E731
         in_axes = (0, 0, None)
@@ -93,16 +125,20 @@ def point_velocities(fp: FilterParams, p: EnvParams, state: EnvState, obs: jax.A
 
 
 def dodge_threat(p: EnvParams, pose: jax.Array, obs: jax.Array, velocities: jax.Array):
-    """certify's threat for one environment's robots: (pose (N, 3), nearest obstacle point (N, 2), the
-    velocity of the body under it (N, 2))."""
-    return pose, perceived_points(obs, pose, p)[1], velocities[:, 2]
+    """certify's threat for one environment's robots: (pose (N, 3), points (N, P, 2), the velocities of
+    the bodies under them (N, P, 2)): the nearest obstacle point (P = 1), or every lidar return (P = R)
+    when velocities carries them (filter.dodge_rays)."""
+    if velocities.shape[-2] > 3:
+        return pose, ray_points(obs, pose, p), velocities[:, 3:]
+    return pose, perceived_points(obs, pose, p)[1][:, None], velocities[:, 2:3]
 
 
 def filter_actions(fp: FilterParams, p: EnvParams, pose, obs, a_rl, warm, velocities=None):
     """The filter for a batch of environments: pose (*B, N, 3), obs (*B, N, D), a_rl (*B, N, 2),
     warm (*B, N, T, 2), with any leading batch dims B (none for one environment). All B x N robots
     are solved as one batch, so the gated solver can compact its exact solves across environments.
-    velocities (*B, N, 3, 2): `point_velocities`, required when fp.prediction is not "none"."""
+    velocities (*B, N, 3, 2) or (*B, N, 3 + R, 2): `point_velocities`, required when fp.prediction is not
+    "none"."""
     if fp.mode != "off" and (fp.prediction == "none") != (velocities is None):
         raise ValueError(f"filter.prediction={fp.prediction!r} needs velocities from point_velocities() "
                          "exactly when it is not 'none'")
@@ -121,12 +157,14 @@ def filter_actions(fp: FilterParams, p: EnvParams, pose, obs, a_rl, warm, veloci
         nbrs, obstacle = jax.vmap(lambda o, x: perceived_points(o, x, p))(obs.reshape((-1, n) + obs.shape[1:]),
                                                                         pose.reshape(-1, n, 3))
         a_safe, warm, info = nmpc_filter_batch(fp, pose, nbrs.reshape(-1, 2, 2), obstacle.reshape(-1, 2), a_rl, warm,
-                                               velocities if fp.nmpc_prediction else None)
+                                               None if velocities is None or not fp.nmpc_prediction else velocities[:, :3])
         if fp.mode == "certified":
             if velocities is None:
                 a_safe, fallback = jax.vmap(lambda a, r: certify(a, r, fp))(a_safe, obs[:, : p.n_rays])
-            else:  # the dodge: the nearest obstacle point and the velocity of the body under it
-                threat = (pose, obstacle.reshape(-1, 2), velocities[:, 2])  # dodge_threat, all robots at once
+            else:  # the dodge: the nearest obstacle point (or every return) and the velocities of the bodies under them
+                threat = jax.vmap(lambda x, o, v: dodge_threat(p, x, o, v))(
+                    pose.reshape(-1, n, 3), obs.reshape((-1, n) + obs.shape[1:]), velocities.reshape((-1, n) + velocities.shape[1:]))
+                threat = jax.tree.map(lambda v: v.reshape((-1,) + v.shape[2:]), threat)  # (B N, ...)
                 a_safe, fallback = jax.vmap(lambda a, r, t: certify(a, r, fp, t))(a_safe, obs[:, : p.n_rays], threat)
             delta = jnp.abs(a_safe - a_rl)
             info = {**info, "fallback": fallback, "delta": delta, "changed": jnp.max(delta, -1) > fp.changed_tol}
