@@ -6,8 +6,9 @@ Writes benchmarks/results/dodge_closed_loop.json, dodge_cost.json and dodge_trac
 
 - Closed loop among 3-4 dynamic obstacles (0.3 m/s, they do not yield), N = 3, 5, 8, proposals
   still (every robot waits), random and adversarial (full speed at the nearest obstacle), each through
-  the certified check without the dodge and with it, on the oracle's and on the tracker's velocities
-  (docs/safety.md), on the same episodes (same keys).
+  the certified check without the dodge and with it, on the oracle's and on the tracker's velocities,
+  and on every moving return's (filter.dodge_rays, held 3 s) (docs/safety.md), on the same episodes
+  (same keys).
   Counts collisions by kind and those of a moving robot (passive safety: expected 0 in both).
 - The env + filter step's time per robot (stage 2 with 3-4 dynamic obstacles, random actions, the
   paper's filter and the certified one, the paper configs' fast K = 10 and the gated K = 6), without and
@@ -31,7 +32,9 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from common import filter_variant, write_results  # noqa: E402
 
 DYNAMIC = dict(n_dynamic_min=3, n_dynamic_max=4, dynamic_speed_max=0.3)
-PREDICTIONS = ("none", "oracle", "scan")
+# The filter's prediction settings compared; oracle_rays: the dodge on every moving return, over 3 s
+PREDICTIONS = {"none": {}, "oracle": dict(prediction="oracle"), "scan": dict(prediction="scan"),
+               "oracle_rays": dict(prediction="oracle", dodge_rays=True, dodge_steps=30)}
 
 
 def closed_loop(args):
@@ -50,17 +53,17 @@ def closed_loop(args):
         for kind in ("still", "random", "adversarial"):
             row = {"robots": n, "proposals": kind}
             for pred in PREDICTIONS:
-                out = go(jax.random.PRNGKey(n), p, FilterParams(mode="certified", prediction=pred), kind, args.envs, args.steps)
+                out = go(jax.random.PRNGKey(n), p, FilterParams(mode="certified", **PREDICTIONS[pred]), kind, args.envs, args.steps)
                 out = {k: np.asarray(v) for k, v in out.items()}
                 row[pred] = {"episodes": int(out["done"].sum() + args.envs), "collisions_obstacle": int(out["obstacle"].sum()),
                              "collisions_wall": int(out["wall"].sum()), "collisions_robot": int(out["robot"].sum()),
                              "collisions_while_moving": int(out["hit_while_moving"].sum())}
-            a, b, c = (row[k] for k in PREDICTIONS)
-            for pred in PREDICTIONS[1:]:
+            a = row["none"]
+            for pred in list(PREDICTIONS)[1:]:
                 row[f"hits_ratio_{pred}"] = row[pred]["collisions_obstacle"] / max(a["collisions_obstacle"], 1)
             records.append(row)
-            col = lambda k: "/".join(str(r[k]) for r in (a, b, c))  # noqa: E731
-            print(f"N={n} {kind:11s}: obstacle hits {col('collisions_obstacle')} (no dodge / oracle / scan); "
+            col = lambda k: "/".join(str(row[v][k]) for v in PREDICTIONS)  # noqa: E731
+            print(f"N={n} {kind:11s}: obstacle hits {col('collisions_obstacle')} ({' / '.join(PREDICTIONS)}); "
                   f"episodes {col('episodes')}; wall {col('collisions_wall')}; robot {col('collisions_robot')}; "
                   f"while moving {col('collisions_while_moving')}")
     return records
@@ -83,7 +86,7 @@ def step_cost(args):
             row = {"mode": mode, "solver": spec, "batch": b}
             runs = {}
             for pred in PREDICTIONS:
-                fp = filter_variant(spec, FilterParams(mode=mode, prediction=pred))
+                fp = filter_variant(spec, FilterParams(mode=mode, **PREDICTIONS[pred]))
 
                 def body(c, k, fp=fp):
                     obs, s, warm, track = c
@@ -108,12 +111,12 @@ def step_cost(args):
                     run_[2] = min(run_[2], time.perf_counter() - t0)
             for pred, run_ in runs.items():
                 row[pred]["us_per_robot_step"] = 1e6 * run_[2] / (args.timed_steps * b * p.n_robots)
-            for pred in PREDICTIONS[1:]:
+            for pred in list(PREDICTIONS)[1:]:
                 row[f"overhead_ratio_{pred}"] = row[pred]["us_per_robot_step"] / row["none"]["us_per_robot_step"]
             records.append(row)
             us = " / ".join(f"{row[k]['us_per_robot_step']:.2f}" for k in PREDICTIONS)
-            print(f"{mode:9s} {spec:8s}: {us} us per robot-step (env + filter), none / oracle / scan; "
-                  f"x{row['overhead_ratio_oracle']:.2f}, x{row['overhead_ratio_scan']:.2f}")
+            ratios = ", ".join(f"x{row[f'overhead_ratio_{k}']:.2f}" for k in list(PREDICTIONS)[1:])
+            print(f"{mode:9s} {spec:8s}: {us} us per robot-step (env + filter), {' / '.join(PREDICTIONS)}; {ratios}")
     return records
 
 

@@ -1,0 +1,79 @@
+"""What removes the hits by dynamic obstacles under the certified check: the dodge's points and horizon.
+
+    python benchmarks/dodge_ablation.py RUN [--agent-seeds 0] [--episodes 400] [--variants NAME ...]
+
+On a trained run's actor, table more_obst's two dynamic cases (3 and 4 dynamic obstacles), certified,
+on the same trials as `python -m jaxform.evaluate RUN --protocol more_obstacles` (the same keys, the
+first --episodes of them), for each variant of the filter's prediction and dodge (VARIANTS). Writes
+benchmarks/results/dodge_ablation.json: success / collision / timeout per case, variant and seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from common import parse_seeds, write_results  # noqa: E402
+
+ORACLE = ["filter.prediction=oracle"]
+RAYS = ORACLE + ["filter.dodge_rays=true"]
+VARIANTS = {
+    "none": [],  # the check alone: passive safety
+    "oracle": ORACLE,  # the dodge on the nearest obstacle point, held 1 s
+    "oracle_3s": ORACLE + ["filter.dodge_steps=30"],
+    "scan": ["filter.prediction=scan"],
+    "scan_3s": ["filter.prediction=scan", "filter.dodge_steps=30"],
+    "rays": RAYS,  # every moving return (its 8 nearest), held 1 s
+    "rays_2s": RAYS + ["filter.dodge_steps=20"],
+    "rays_3s": RAYS + ["filter.dodge_steps=30"],
+    "rays_3s_all_points": RAYS + ["filter.dodge_steps=30", "filter.dodge_points=40"],
+}
+DYNAMIC_CASES = ("3 dynamic", "4 dynamic")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("run")
+    ap.add_argument("--agent-seeds", default="0")
+    ap.add_argument("--episodes", type=int, default=400)
+    ap.add_argument("--seed", type=int, default=0, help="the evaluation seed (evaluate's --seed)")
+    ap.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
+    args = ap.parse_args(argv)
+    seeds = parse_seeds(args.agent_seeds)
+
+    import jax
+
+    from jaxform.evaluate import cases, policy_and_sections, run_episodes, summarise
+
+    t_all = time.perf_counter()
+    records = []
+    for s in seeds:
+        for name in args.variants:
+            act, sections, _ = policy_and_sections(args.run, overrides=VARIANTS[name], agent_seed=s)
+            fp = sections["filter"].replace(mode="certified")
+            every = cases("more_obstacles", sections["env"], args.episodes, sections["train"].eval_steps)
+            row = {"agent_seed": s, "variant": name, "overrides": VARIANTS[name]}
+            for i, case in enumerate(every):
+                if case.label not in DYNAMIC_CASES:
+                    continue
+                t0 = time.perf_counter()
+                fn = jax.jit(lambda k, c=case: run_episodes(k, act, c.params, fp, c.episodes, c.steps))
+                # evaluate's key for case i, so these are its first --episodes trials
+                rec = jax.block_until_ready(fn(jax.random.fold_in(jax.random.PRNGKey(args.seed), i)))
+                r = summarise(case, rec)
+                row[case.label] = {k: r[k] for k in ("episodes", "success", "collision", "timeout")}
+                row[case.label]["wall_s"] = round(time.perf_counter() - t0, 2)
+            records.append(row)
+            print(f"seed {s} {name:19s}: " + "; ".join(
+                f"{c}: {100 * row[c]['success']:.1f} / {100 * row[c]['collision']:.1f} / {100 * row[c]['timeout']:.1f}%"
+                for c in DYNAMIC_CASES) + " (success / collision / timeout)")
+    write_results("dodge_ablation", records, {"run": args.run, "episodes": args.episodes, "eval_seed": args.seed,
+                                              "wall_s": round(time.perf_counter() - t_all, 1)})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
