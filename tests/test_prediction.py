@@ -170,6 +170,8 @@ def test_oracle_ray_velocities_by_hand(state_factory):
     assert both.shape == (4, 3 + p.n_rays, 2)
     np.testing.assert_allclose(both[:, 3:], vel)
     np.testing.assert_allclose(both[:, :3], np.asarray(oracle_velocities(s, obs, p)))
+    # the paper's filter has no dodge: it gets the three points only
+    assert point_velocities(fp.replace(mode="paper"), p, s, obs)[0].shape == (4, 3, 2)
 
 
 def test_the_dodge_scores_the_nearest_moving_returns():

@@ -103,8 +103,8 @@ def point_velocities(fp: FilterParams, p: EnvParams, state: EnvState, obs: jax.A
     (None, track) with the points held fixed (the paper); the oracle's or the tracker's (*B, N, 3, 2)
     velocities for states and observations with leading batch dims B. track: `init_track`, then the
     memory this function returned last step (prediction "scan" only; None otherwise). With
-    filter.dodge_rays the velocities are (*B, N, 3 + R, 2): the three points', then each lidar return's
-    (`oracle_ray_velocities`) for the dodge."""
+    filter.dodge_rays under the certified check the velocities are (*B, N, 3 + R, 2): the three points',
+    then each lidar return's (`oracle_ray_velocities`) for the dodge."""
     if fp.prediction == "none" or fp.mode == "off":
         return None, track
     if fp.prediction == "scan":
@@ -113,7 +113,7 @@ def point_velocities(fp: FilterParams, p: EnvParams, state: EnvState, obs: jax.A
                              "point_velocities() returned at the last step")
         f = lambda o, s, t: tracker.scan_velocities(o, s.pose, t, fp, p)  # noqa: E731
         in_axes = (0, 0, 0)
-    elif fp.dodge_rays:  # each return's velocity after the three points
+    elif fp.dodge_rays and fp.mode == "certified":  # each return's velocity after the three points, for the dodge
         f = lambda o, s, t: (jnp.concatenate([oracle_velocities(s, o, p), oracle_ray_velocities(s, o, p)], -2), t)  # noqa: E731
         in_axes = (0, 0, None)
     else:
