@@ -44,9 +44,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     seeds = parse_seeds(args.agent_seeds)
 
-    import jax
-
-    from jaxform.evaluate import cases, policy_and_sections, run_episodes, summarise
+    from jaxform.evaluate import case_records, cases, policy_and_sections, summarise
 
     t_all = time.perf_counter()
     records = []
@@ -60,10 +58,7 @@ def main(argv=None) -> int:
                 if case.label not in DYNAMIC_CASES:
                     continue
                 t0 = time.perf_counter()
-                fn = jax.jit(lambda k, c=case: run_episodes(k, act, c.params, fp, c.episodes, c.steps))
-                # evaluate's key for case i, so these are its first --episodes trials
-                rec = jax.block_until_ready(fn(jax.random.fold_in(jax.random.PRNGKey(args.seed), i)))
-                r = summarise(case, rec)
+                r = summarise(case, case_records(act, case, fp, args.seed, i))  # evaluate's first --episodes trials
                 row[case.label] = {k: r[k] for k in ("episodes", "success", "collision", "timeout")}
                 row[case.label]["wall_s"] = round(time.perf_counter() - t0, 2)
             records.append(row)

@@ -130,6 +130,14 @@ def run_episodes(key, act: Callable, p: env.EnvParams, fp, episodes: int, steps:
     return jax.vmap(one)(jax.random.split(key, episodes), jnp.arange(episodes))
 
 
+def case_records(act: Callable, case: Case, fp, seed: int, i: int) -> dict:
+    """The per-episode records of case i of a protocol, on its own trials: the key is the evaluation
+    seed folded with the case's index, so the first n of a case's episodes are the same whatever
+    --episodes (>= n) is."""
+    fn = jax.jit(lambda k: run_episodes(k, act, case.params, fp, case.episodes, case.steps, case.path_tests))
+    return jax.block_until_ready(fn(jax.random.fold_in(jax.random.PRNGKey(seed), i)))
+
+
 def summarise(case: Case, rec: dict) -> dict:
     """The paper's metrics of one case, from its per-episode records."""
     r = {k: np.asarray(v) for k, v in rec.items()}
@@ -164,8 +172,7 @@ def evaluate(act: Callable, protocol: str, p: env.EnvParams, fp, episodes: Optio
     for i, case in enumerate(cases(protocol, p, episodes, steps)):
         env.check_env_params(case.params)
         t0 = time.perf_counter()
-        fn = jax.jit(lambda k, c=case: run_episodes(k, act, c.params, fp, c.episodes, c.steps, c.path_tests))
-        rec = jax.block_until_ready(fn(jax.random.fold_in(jax.random.PRNGKey(seed), i)))
+        rec = case_records(act, case, fp, seed, i)
         row = summarise(case, rec)
         row["wall_s"] = round(time.perf_counter() - t0, 2)
         rows.append(row)

@@ -14,7 +14,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ..env.geometry import ray_directions
 from ..env.observation import neighbours, perceived_points
 from ..env.params import EnvParams
 from ..env.state import EnvState
@@ -59,23 +58,11 @@ def oracle_velocities(state: EnvState, obs: jax.Array, p: EnvParams) -> jax.Arra
     return jnp.concatenate([vel[neighbours(p.n_robots)], _moving_velocities(state, q[:, None], p)], 1)
 
 
-def ray_points(obs: jax.Array, pose: jax.Array, p: EnvParams) -> jax.Array:
-    """(N, R, 2) world-frame points of each robot's lidar returns (at lidar_max where nothing was hit)."""
-    dirs = jax.vmap(lambda t: ray_directions(t, p.n_rays))(pose[:, 2])  # (N, R, 2)
-    return pose[:, None, :2] + obs[:, : p.n_rays, None] * dirs
-
-
 def oracle_ray_velocities(state: EnvState, obs: jax.Array, p: EnvParams) -> jax.Array:
-    """(N, R, 2) velocity of the moving body under each lidar return (`_moving_velocities`), for the
-    dodge with filter.dodge_rays. Returns on a neighbour (within neighbour_skip of its centre, as the
-    observation's nearest obstacle point skips them) and rays that hit nothing get 0: the neighbours
-    are the NMPC's and run their own check."""
-    pts = ray_points(obs, state.pose, p)  # (N, R, 2)
-    nbr = state.pose[neighbours(p.n_robots), :2]  # (N, 2, 2)
-    gap = pts[:, :, None, :] - nbr[:, None]  # (N, R, 2, 2)
-    on_nbr = jnp.any(jnp.sum(gap * gap, -1) < p.neighbour_skip ** 2, -1)  # (N, R)
-    hit = obs[:, : p.n_rays] < p.lidar_max
-    return jnp.where((hit & ~on_nbr)[..., None], _moving_velocities(state, pts, p), 0.0)
+    """(N, R, 2) velocity of the moving body under each of the robot's obstacle returns (`tracker.returns`:
+    no neighbour, as the observation's nearest obstacle point skips them, and no empty ray; those get 0,
+    the neighbours being the NMPC's, with their own check), for the dodge with filter.dodge_rays."""
+    return _moving_velocities(state, tracker.returns(obs, state.pose, p), p)
 
 
 def init_track(fp: FilterParams, p: EnvParams, state: EnvState, obs: jax.Array):
@@ -126,10 +113,10 @@ def point_velocities(fp: FilterParams, p: EnvParams, state: EnvState, obs: jax.A
 
 def dodge_threat(p: EnvParams, pose: jax.Array, obs: jax.Array, velocities: jax.Array):
     """certify's threat for one environment's robots: (pose (N, 3), points (N, P, 2), the velocities of
-    the bodies under them (N, P, 2)): the nearest obstacle point (P = 1), or every lidar return (P = R)
-    when velocities carries them (filter.dodge_rays)."""
+    the bodies under them (N, P, 2)): the nearest obstacle point (P = 1), or every obstacle return (P = R,
+    `tracker.returns`) when velocities carries them (filter.dodge_rays)."""
     if velocities.shape[-2] > 3:
-        return pose, ray_points(obs, pose, p), velocities[:, 3:]
+        return pose, tracker.returns(obs, pose, p), velocities[:, 3:]
     return pose, perceived_points(obs, pose, p)[1][:, None], velocities[:, 2:3]
 
 
