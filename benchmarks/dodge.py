@@ -1,14 +1,14 @@
 """filter.prediction oracle and scan against the paper's fixed points: closed-loop hits and the filter's cost.
 
-    python benchmarks/dodge.py [--part closed_loop cost tracker] [--envs 128] [--steps 300] [--batch 1024]
+    python benchmarks/dodge.py [--part closed_loop cost tracker tracker_rays] [--envs 128] [--steps 300] [--batch 1024]
 
-Writes benchmarks/results/dodge_closed_loop.json, dodge_cost.json and dodge_tracker.json.
+Writes benchmarks/results/dodge_closed_loop.json, dodge_cost.json, dodge_tracker.json and dodge_tracker_rays.json.
 
 - Closed loop among 3-4 dynamic obstacles (0.3 m/s, they do not yield), N = 3, 5, 8, proposals
   still (every robot waits), random and adversarial (full speed at the nearest obstacle), each through
   the certified check without the dodge and with it, on the oracle's and on the tracker's velocities,
-  and on every moving return's (filter.dodge_rays, held 3 s) (docs/safety.md), on the same episodes
-  (same keys).
+  and on every moving return's (filter.dodge_rays, held 3 s), the oracle's and the tracker's (over
+  k = 10 steps) (docs/safety.md), on the same episodes (same keys).
   Counts collisions by kind and those of a moving robot (passive safety: expected 0 in both).
 - The env + filter step's time per robot (stage 2 with 3-4 dynamic obstacles, random actions, the
   paper's filter and the certified one, the paper configs' fast K = 10 and the gated K = 6), without and
@@ -19,6 +19,11 @@ Writes benchmarks/results/dodge_closed_loop.json, dodge_cost.json and dodge_trac
   cylinders; 8 mixing cylinders, boxes and walls) the share of near returns (< 1 m) read as
   approaching, and among 4 dynamic obstacles the share of approaching ones (> 0.1 m/s along the ray,
   < 1 m) detected, and the median error of the approach speed.
+- The tracker's velocity of every return (dodge_rays, `tracker.ray_velocities`) against the oracle's, for
+  k = 5, 10, 15: random actions through the certified check among 8 static obstacles of every kind and 4
+  dynamic ones, 32 environments x 150 steps; the share of returns within 1.5 m on bodies coming closer
+  (> 0.1 m/s towards the robot) that get a velocity, the median error of those velocities, and the share
+  of returns on still bodies that get one, in all and within 1.5 m.
 """
 
 from __future__ import annotations
@@ -32,9 +37,10 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from common import filter_variant, write_results  # noqa: E402
 
 DYNAMIC = dict(n_dynamic_min=3, n_dynamic_max=4, dynamic_speed_max=0.3)
-# The filter's prediction settings compared; oracle_rays: the dodge on every moving return, over 3 s
+# The filter's prediction settings compared; *_rays: the dodge on every moving return, over 3 s
 PREDICTIONS = {"none": {}, "oracle": dict(prediction="oracle"), "scan": dict(prediction="scan"),
-               "oracle_rays": dict(prediction="oracle", dodge_rays=True, dodge_steps=30)}
+               "oracle_rays": dict(prediction="oracle", dodge_rays=True, dodge_steps=30),
+               "scan_rays": dict(prediction="scan", dodge_rays=True, dodge_steps=30, track_steps=10)}
 
 
 def closed_loop(args):
@@ -153,16 +159,46 @@ def tracker(args):
     return records
 
 
+def tracker_rays(args):
+    import jax
+    import numpy as np
+
+    from jaxform import env
+    from jaxform.safety import FilterParams
+    from jaxform.safety.closed_loop import ray_speeds
+
+    p = env.check_env_params(env.EnvParams(mode="single", max_steps=200, n_static_min=8, n_static_max=8,
+                                           static_kinds=("cylinder", "box", "wall"), n_dynamic_min=4, n_dynamic_max=4))
+    records = []
+    for k in (5, 10, 15):
+        fp = FilterParams(mode="certified", prediction="scan", dodge_rays=True, track_steps=k)
+        est, true, rel = ray_speeds(jax.random.PRNGKey(0), p, fp, 32, 150)
+        d = np.linalg.norm(rel, axis=-1)
+        seen = np.linalg.norm(est, axis=-1) > 0
+        coming = (np.sum(-true * rel, -1) / d > 0.1) & (d < 1.5)
+        still = (np.linalg.norm(true, axis=-1) == 0) & (d < p.lidar_max)
+        row = {"track_steps": k, "coming_returns": int(coming.sum()), "detected": float(seen[coming].mean()),
+               "median_error_mps": float(np.median(np.linalg.norm(est - true, axis=-1)[coming & seen])),
+               "still_returns": int(still.sum()), "still_read_as_moving": float(seen[still].mean()),
+               "still_read_as_moving_within_1_5m": float(seen[still & (d < 1.5)].mean())}
+        records.append(row)
+        print(f"k={k}: returns coming closer detected {100 * row['detected']:.1f}% of {row['coming_returns']}, median "
+              f"error {row['median_error_mps']:.3f} m/s; still returns read as moving {100 * row['still_read_as_moving']:.2f}% "
+              f"({100 * row['still_read_as_moving_within_1_5m']:.2f}% within 1.5 m) of {row['still_returns']}")
+    return records
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--part", nargs="+", choices=["closed_loop", "cost", "tracker"], default=["closed_loop", "cost", "tracker"])
+    parts = ["closed_loop", "cost", "tracker", "tracker_rays"]
+    ap.add_argument("--part", nargs="+", choices=parts, default=parts)
     ap.add_argument("--envs", type=int, default=128)
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--batch", type=int, default=1024, help="environments in the step-cost figure")
     ap.add_argument("--timed-steps", type=int, default=20)
     ap.add_argument("--rounds", type=int, default=5)
     args = ap.parse_args()
-    for part, fn in (("closed_loop", closed_loop), ("cost", step_cost), ("tracker", tracker)):
+    for part, fn in (("closed_loop", closed_loop), ("cost", step_cost), ("tracker", tracker), ("tracker_rays", tracker_rays)):
         if part in args.part:
             t0 = time.perf_counter()
             records = fn(args)

@@ -1,11 +1,11 @@
 """What removes the hits by dynamic obstacles under the certified check: the dodge's points and horizon.
 
-    python benchmarks/dodge_ablation.py RUN [--agent-seeds 0] [--episodes 400] [--variants NAME ...]
+    python benchmarks/dodge_ablation.py RUN [--agent-seeds 0] [--episodes 400] [--variants NAME ...] [--name NAME]
 
 On a trained run's actor, table more_obst's two dynamic cases (3 and 4 dynamic obstacles), certified,
 on the same trials as `python -m jaxform.evaluate RUN --protocol more_obstacles` (the same keys, the
 first --episodes of them), for each variant of the filter's prediction and dodge (VARIANTS). Writes
-benchmarks/results/dodge_ablation.json: success / collision / timeout per case, variant and seed.
+benchmarks/results/dodge_ablation.json (or NAME.json): success / collision / timeout per case, variant and seed.
 """
 
 from __future__ import annotations
@@ -30,6 +30,9 @@ VARIANTS = {
     "rays_2s": RAYS + ["filter.dodge_steps=20"],
     "rays_3s": RAYS + ["filter.dodge_steps=30"],
     "rays_3s_all_points": RAYS + ["filter.dodge_steps=30", "filter.dodge_points=40"],
+    # every return from the robot's own scans (tracker.ray_velocities), over k = 5 or 10 steps
+    "scan_rays_3s_k5": ["filter.prediction=scan", "filter.dodge_rays=true", "filter.dodge_steps=30"],
+    "scan_rays_3s": ["filter.prediction=scan", "filter.dodge_rays=true", "filter.dodge_steps=30", "filter.track_steps=10"],
 }
 DYNAMIC_CASES = ("3 dynamic", "4 dynamic")
 
@@ -41,6 +44,7 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=400)
     ap.add_argument("--seed", type=int, default=0, help="the evaluation seed (evaluate's --seed)")
     ap.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
+    ap.add_argument("--name", default="dodge_ablation", help="results file: benchmarks/results/NAME.json")
     args = ap.parse_args(argv)
     seeds = parse_seeds(args.agent_seeds)
 
@@ -65,7 +69,7 @@ def main(argv=None) -> int:
             print(f"seed {s} {name:19s}: " + "; ".join(
                 f"{c}: {100 * row[c]['success']:.1f} / {100 * row[c]['collision']:.1f} / {100 * row[c]['timeout']:.1f}%"
                 for c in DYNAMIC_CASES) + " (success / collision / timeout)")
-    write_results("dodge_ablation", records, {"run": args.run, "episodes": args.episodes, "eval_seed": args.seed,
+    write_results(args.name, records, {"run": args.run, "episodes": args.episodes, "eval_seed": args.seed,
                                               "wall_s": round(time.perf_counter() - t_all, 1)})
     return 0
 

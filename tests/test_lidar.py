@@ -74,7 +74,7 @@ SCENARIOS = [
 @pytest.mark.parametrize("kw", SCENARIOS)
 def test_lidar_matches_shapely(kw):
     p = env.EnvParams(**kw, lidar_max=5.0)  # beyond the 3.5 m sensor, so more hits are checked
-    keys = jax.random.split(jax.random.PRNGKey(7), 50)
+    keys = jax.random.split(jax.random.PRNGKey(7), 25)  # 3,000-6,000 rays per scene, each against shapely
     states = jax.jit(jax.vmap(reset_state, (0, None)), static_argnums=1)(keys, p)
     # Move the robots off their start layout so robots see each other at all ranges.
     jitter = jax.random.uniform(jax.random.PRNGKey(1), states.pose.shape, minval=-0.6, maxval=0.6)

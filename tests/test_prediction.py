@@ -129,13 +129,15 @@ def test_the_dodge_steps_out_of_the_way(state_factory):
 def test_the_dodge_on_every_return_sees_past_the_nearest_point(state_factory):
     """A static cylinder 0.3 m from robot 0 holds its nearest obstacle point while the dynamic one comes:
     the dodge on the nearest point sees a still world until the body is the nearest, too late; the
-    dodge on every return (dodge_rays) steps aside in time."""
+    dodge on every return (dodge_rays) steps aside in time, on the oracle's velocities and on those the
+    robot's own scans give (prediction scan)."""
     behind = [(0.0, -0.45, 0.15)]  # its surface 0.3 m below robot 0, on the side away from the body
     hit, _ = dodge_scene(state_factory, FilterParams(mode="certified", prediction="oracle"), behind)
     assert hit.any()
-    hit, fallback = dodge_scene(state_factory, FilterParams(mode="certified", prediction="oracle", dodge_rays=True,
-                                                            dodge_steps=30), behind)
-    assert not hit.any() and (fallback == 3).any()
+    for prediction in ("oracle", "scan"):
+        hit, fallback = dodge_scene(state_factory, FilterParams(mode="certified", prediction=prediction, dodge_rays=True,
+                                                                dodge_steps=30, track_steps=10), behind)
+        assert not hit.any() and (fallback == 3).any(), prediction
 
 
 def test_oracle_ray_velocities_by_hand(state_factory):
@@ -199,28 +201,33 @@ def test_the_dodge_scores_the_nearest_moving_returns():
 
 def test_the_dodge_keeps_the_guarantee_and_cuts_the_hits():
     """Robots that stand still among 4 dynamic obstacles (the proposal the check cannot save): with
-    the dodge, still no collision while moving and none with walls or robots, and far fewer robots
-    driven into than without it, on the same episodes."""
+    the dodge, on the oracle's velocities or on the robots' own scans (prediction scan), still no
+    collision while moving and none with walls or robots, and far fewer robots driven into than
+    without it, on the same episodes."""
     p = env.EnvParams(n_robots=3, n_dynamic_min=4, n_dynamic_max=4, dynamic_speed_max=0.3, max_steps=200,
                       stuck_ends=False)
     go = jax.jit(run, static_argnums=(1, 2, 3, 4, 5))
-    plain = go(jax.random.PRNGKey(3), p, FilterParams(mode="certified"), "still", 64, 200)
-    dodge = go(jax.random.PRNGKey(3), p, FilterParams(mode="certified", prediction="oracle"), "still", 64, 200)
-    rays = go(jax.random.PRNGKey(3), p, FilterParams(mode="certified", prediction="oracle", dodge_rays=True,
-                                                     dodge_steps=30), "still", 64, 200)
-    for out in (dodge, rays):
-        assert not np.any(np.asarray(out["hit_while_moving"]))
-        assert not np.any(np.asarray(out["wall"]) | np.asarray(out["robot"]))
-    hits, dodged = np.sum(np.asarray(plain["obstacle"])), np.sum(np.asarray(dodge["obstacle"]))
-    assert hits >= 15 and dodged < 0.25 * hits
-    assert np.sum(np.asarray(rays["obstacle"])) < 0.5 * dodged  # every return, over 3 s: half the hits again, at least
+    rays = dict(dodge_rays=True, dodge_steps=30, track_steps=10)  # every return, over 3 s
+    out = {name: {k: np.asarray(v) for k, v in go(jax.random.PRNGKey(3), p, fp, "still", 64, 200).items()}
+           for name, fp in (("plain", FilterParams(mode="certified")),
+                            ("oracle", FilterParams(mode="certified", prediction="oracle")),
+                            ("oracle_rays", FilterParams(mode="certified", prediction="oracle", **rays)),
+                            ("scan", FilterParams(mode="certified", prediction="scan")),
+                            ("scan_rays", FilterParams(mode="certified", prediction="scan", **rays)))}
+    for name, o in out.items():
+        assert not np.any(o["hit_while_moving"]), name
+        assert not np.any(o["wall"] | o["robot"]), name
+    hits = {name: int(o["obstacle"].sum()) for name, o in out.items()}
+    assert hits["plain"] >= 15 and hits["oracle"] < 0.25 * hits["plain"] and hits["scan"] < 0.5 * hits["plain"], hits
+    assert hits["oracle_rays"] < 0.5 * hits["oracle"], hits  # every return, over 3 s: half the hits again, at least
+    assert hits["scan_rays"] <= hits["scan"] and hits["scan_rays"] < 0.25 * hits["plain"], hits
 
 
 def test_prediction_errors():
     with pytest.raises(config.ConfigError, match="filter.prediction: must be one of"):
         config.load_dict({"filter": {"prediction": "kalman"}})
-    with pytest.raises(config.ConfigError, match="filter.dodge_rays: needs filter.prediction: oracle"):
-        config.load_dict({"filter": {"prediction": "scan", "dodge_rays": True}})
+    with pytest.raises(config.ConfigError, match="filter.dodge_rays: needs filter.prediction: oracle or scan"):
+        config.load_dict({"filter": {"dodge_rays": True}})
     with pytest.raises(config.ConfigError, match="filter.dodge_points: must be at least 1"):
         config.load_dict({"filter": {"prediction": "oracle", "dodge_rays": True, "dodge_points": 0}})
     p = env.EnvParams()

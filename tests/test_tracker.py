@@ -9,16 +9,18 @@ import pytest
 from jaxform import config, env, train
 from jaxform.env.observation import observe, scan
 from jaxform.safety import FilterParams
-from jaxform.safety.closed_loop import approach_speeds, run
-from jaxform.safety.shield import init_track, oracle_velocities, point_velocities
+from jaxform.safety.closed_loop import approach_speeds, ray_speeds
+from jaxform.safety.shield import init_track, oracle_ray_velocities, oracle_velocities, point_velocities
 from jaxform.safety.tracker import returns
 
 SCAN = FilterParams(mode="certified", prediction="scan")
+RAYS = SCAN.replace(dodge_rays=True, dodge_steps=30, track_steps=10)  # every return's velocity, over 1 s
 
 
 def track_scene(state_factory, p, pose, actions, fp=SCAN, **scene):
     """Steps a built scene under fixed actions (N, 2), no filter; returns per-step tracker and oracle
-    velocities (T, N, 3, 2) and the states' poses (T, N, 3)."""
+    velocities (T, N, 3, 2) (with fp.dodge_rays (T, N, 3 + R, 2), each return's after the three points)
+    and the states' poses (T, N, 3)."""
     s = state_factory(p, pose, **scene)
 
     @jax.jit
@@ -28,7 +30,10 @@ def track_scene(state_factory, p, pose, actions, fp=SCAN, **scene):
         def body(c, k):
             obs, s, track = c
             vel, track = point_velocities(fp, p, s, obs, track)
-            out = (vel, oracle_velocities(s, obs, p), s.pose)
+            oracle = oracle_velocities(s, obs, p)
+            if fp.dodge_rays:
+                oracle = jnp.concatenate([oracle, oracle_ray_velocities(s, obs, p)], 1)
+            out = (vel, oracle, s.pose)
             obs, s, *_ = env.step_env(k, s, actions, p)
             return (obs, s, track), out
         return jax.lax.scan(body, (obs, s, init_track(fp, p, s, obs)), jax.random.split(jax.random.PRNGKey(0), 30))[1]
@@ -93,17 +98,52 @@ def test_approaching_dynamic_obstacles_are_detected():
     assert np.median(np.abs(est[coming] - true[coming])) < 0.03
 
 
-def test_the_dodge_on_the_scan_keeps_the_guarantee_and_cuts_the_hits():
-    """As test_prediction's oracle test, with nothing but the robots' own scans."""
-    p = env.EnvParams(n_robots=3, n_dynamic_min=4, n_dynamic_max=4, dynamic_speed_max=0.3, max_steps=200,
-                      stuck_ends=False)
-    go = jax.jit(run, static_argnums=(1, 2, 3, 4, 5))
-    plain = go(jax.random.PRNGKey(3), p, FilterParams(mode="certified"), "still", 64, 200)
-    dodge = go(jax.random.PRNGKey(3), p, SCAN, "still", 64, 200)
-    assert not np.any(np.asarray(dodge["hit_while_moving"]))
-    assert not np.any(np.asarray(dodge["wall"]) | np.asarray(dodge["robot"]))
-    hits, dodged = np.sum(np.asarray(plain["obstacle"])), np.sum(np.asarray(dodge["obstacle"]))
-    assert hits >= 15 and dodged < 0.5 * hits
+def test_every_return_on_a_body_coming_at_a_robot_gets_its_velocity(state_factory):
+    """Robot 0 waits while one cylinder drives at it and another crosses in front of the formation;
+    robots 1 and 2 drive and turn among cylinders and boxes (whose corners bulge between two rays).
+    Once the oldest scan is k steps old, robot 0's returns on the first body carry its velocity (the
+    displacement of their centroid), no robot sees a moving body as still for long, and every return
+    on a still body has velocity 0, exactly, whatever the robots did."""
+    p = env.EnvParams(n_robots=3, n_static_max=2, n_dynamic_max=2, stuck_ends=False, static_kinds=("cylinder", "box"))
+
+    def box(cx, cy, half, phi):
+        rot = np.array([[np.cos(phi), -np.sin(phi)], [np.sin(phi), np.cos(phi)]])
+        c = [np.array([cx, cy]) + rot @ np.array(v) * half for v in ((1, 1), (-1, 1), (-1, -1), (1, -1))]
+        return [(tuple(c[i]), tuple(c[(i + 1) % 4])) for i in range(4)]
+
+    drive = jnp.array([[0.0, 0.0], [0.4, 0.6], [0.3, -0.5]])
+    vel, oracle, pose = track_scene(state_factory, p, FORMATION, drive, RAYS, circles=[(-1.6, 1.5, 0.2), (0.3, -1.4, 0.15)],
+                                    segments=box(1.8, -0.6, 0.2, np.pi / 4) + box(-2.0, -1.0, 0.3, 0.3),
+                                    dynamic=[(0.0, 2.0, 0.2, 0.0, -0.3), (2.0, -1.5, 0.15, -0.2, 0.2)])
+    k = RAYS.track_steps
+    est, true = vel[k:, :, 3:], oracle[k:, :, 3:]  # (T - k, N, R, 2)
+    moving = np.linalg.norm(true, axis=-1) > 0
+    assert np.all(est[~moving] == 0.0)  # the static cylinders and boxes, the walls, the neighbours (no return)
+    head_on = moving[:, 0] & np.all(np.abs(true[:, 0] - [0.0, -0.3]) < 1e-6, -1)  # (T - k, R)
+    assert head_on.sum() >= 20
+    # exact while the same rays fall on it; its centroid jumps when one more does
+    np.testing.assert_allclose(est[:, 0][head_on], true[:, 0][head_on], atol=0.1)
+    seen = np.linalg.norm(est, axis=-1)[moving] > 0
+    assert seen.mean() > 0.8, seen.mean()
+    travelled = np.linalg.norm(pose[-1, 1:, :2] - pose[0, 1:, :2], axis=-1)
+    assert np.all(travelled > 0.6) and np.all(np.abs(pose[-1, 1:, 2] - pose[0, 1:, 2]) > 0.5)
+
+
+def test_every_return_in_random_scenes_against_the_oracle():
+    """8 static obstacles of every kind and 4 dynamic ones, random actions through the certified check:
+    most returns on a body coming closer within 1.5 m get a velocity, close to the oracle's, and almost
+    none on a still one, none of them near. (Bodies moving away count as still, as in the paper.)"""
+    p = env.check_env_params(env.EnvParams(mode="single", n_static_min=8, n_static_max=8, n_dynamic_min=4,
+                                           n_dynamic_max=4, max_steps=200, static_kinds=("cylinder", "box", "wall")))
+    est, true, rel = ray_speeds(jax.random.PRNGKey(0), p, RAYS, 8, 60)
+    d = np.linalg.norm(rel, axis=-1)
+    speed, seen = np.linalg.norm(true, axis=-1), np.linalg.norm(est, axis=-1) > 0
+    coming = np.sum(-true * rel, -1) / d > 0.1  # m/s towards the robot
+    moving, still = coming & (d < 1.5), (speed == 0) & (d < p.lidar_max)
+    assert moving.sum() > 150 and still.sum() > 10_000
+    assert seen[moving].mean() > 0.7, seen[moving].mean()
+    assert np.median(np.linalg.norm(est - true, axis=-1)[moving & seen]) < 0.1
+    assert seen[still].mean() < 0.005 and not np.any(seen[still & (d < 1.5)])
 
 
 def test_training_restarts_the_track_with_each_episode():

@@ -87,7 +87,9 @@ def test_actor_is_shared_across_any_number_of_robots():
     mean8, _ = actor.apply(params, jnp.ones((8, 52)))
     mean3, _ = actor.apply(params, jnp.ones((3, 52)))
     assert mean8.shape == (8, 2)
-    np.testing.assert_allclose(np.asarray(mean8[:3]), np.asarray(mean3), rtol=1e-6)
+    # the same weights for every row; the batch size only changes how XLA blocks the matmul (on an AMD
+    # EPYC, 1e-6 relative between 3 and 8 rows)
+    np.testing.assert_allclose(np.asarray(mean8[:3]), np.asarray(mean3), rtol=1e-5)
 
 
 def test_buffer_wraps_around():

@@ -3,7 +3,8 @@
 Used by the safety test and benchmark: E environments in one scanned program, every robot's
 proposal passed through `certify` (the guarantee does not depend on the NMPC before it), with the dodge
 when fp.prediction is set (oracle or scan). `approach_speeds` measures the scan tracker against the
-oracle under random actions (tests/test_tracker.py, benchmarks/dodge.py).
+oracle under random actions, `ray_speeds` its velocities of every return (tests/test_tracker.py,
+benchmarks/dodge.py).
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ from .. import env
 from ..env.observation import column, perceived_points
 from .certify import certify
 from .params import FilterParams
-from .shield import dodge_threat, init_track, oracle_velocities, point_velocities, restart_track
+from .tracker import returns as tracker_returns
+from .shield import dodge_threat, init_track, oracle_ray_velocities, oracle_velocities, point_velocities, restart_track
 
 
 def proposals(kind: str, p: env.EnvParams):
@@ -99,3 +101,34 @@ def approach_speeds(key, p: env.EnvParams, fps, n_envs: int, n_steps: int):
 
     est, true, moving, d = (np.asarray(x)[1:] for x in go(key))
     return np.moveaxis(est, 1, 0).reshape(len(fps), -1), true.ravel(), moving.ravel(), d.ravel()
+
+
+def ray_speeds(key, p: env.EnvParams, fp: FilterParams, n_envs: int, n_steps: int):
+    """Random actions through the certified check (no body is entered, so every return is a surface
+    seen from outside), in E environments: the tracker's velocity of the body under each obstacle return
+    (fp: prediction scan with dodge_rays), the oracle's, and where the return lies from its robot. Returns
+    numpy (M, 2) each, over the returns of the steps after the first k (whose oldest scan is younger);
+    no return: an offset of FAR."""
+    import numpy as np
+
+    lo, hi = env.action_bounds(p)
+    k_steps = fp.track_steps
+
+    @jax.jit
+    def go(key):
+        k0, k1 = jax.random.split(key)
+        obs, s = jax.vmap(env.reset, (0, None))(jax.random.split(k0, n_envs), p)
+
+        def body(c, k):
+            obs, s, track = c
+            vel, track = point_velocities(fp, p, s, obs, track)
+            orc = jax.vmap(oracle_ray_velocities, (0, 0, None))(s, obs, p)  # (E, N, R, 2)
+            rel = jax.vmap(lambda o, x: tracker_returns(o, x, p))(obs, s.pose) - s.pose[..., None, :2]
+            a = jax.random.uniform(k, (n_envs, p.n_robots, 2), minval=lo, maxval=hi)
+            a, _ = jax.vmap(jax.vmap(lambda ai, r: certify(ai, r, fp)))(a, obs[..., : p.n_rays])
+            obs2, s2, _, term, trunc, _ = jax.vmap(env.step, (0, 0, 0, None))(jax.random.split(k, n_envs), s, a, p)
+            track = restart_track(fp, p, track, term | trunc, s2, obs2)
+            return (obs2, s2, track), (vel[..., 3:, :], orc, rel)
+        return jax.lax.scan(body, (obs, s, init_track(fp, p, s, obs)), jax.random.split(k1, n_steps))[1]
+
+    return tuple(np.asarray(x)[k_steps:].reshape(-1, 2) for x in go(key))

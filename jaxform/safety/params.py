@@ -62,13 +62,16 @@ class FilterParams:
     # --- the dodge (certified, with a prediction): step out of the way of a body that moves ---
     dodge_steps: int = struct.field(pytree_node=False, default=10)  # each candidate held this many steps
     dodge_margin: float = 0.1  # m beyond collision_dist: a closer predicted pass makes the robot dodge
-    # oracle only: score the dodge against every return that moves (each ray's body), not the nearest point's
+    # score the dodge against every return that moves (each ray's body), not the nearest point's:
+    # the oracle's velocities, or the scan tracker's (tracker.ray_velocities)
     dodge_rays: bool = struct.field(pytree_node=False, default=False)
     dodge_points: int = struct.field(pytree_node=False, default=8)  # with dodge_rays: the nearest moving returns scored
     # --- prediction: scan (tracker.py) ---
     track_steps: int = struct.field(pytree_node=False, default=5)  # k: approach speeds over the last k steps
     track_deadband: float = 0.1  # m/s: slower approaches are the scan's sampling noise, taken as still
     track_max_speed: float = 1.0  # m/s: faster "approaches" are the nearest point jumping to another body
+    track_gap: float = 0.25  # m: with dodge_rays, neighbouring returns closer than this lie on one body
+    track_free: float = 0.05  # m: with dodge_rays, a return this far inside the old scan's free space moved there
 
 
 def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParams:
@@ -105,10 +108,12 @@ def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParam
     req(p.escape_gain >= 0, "escape_gain", "must be non-negative")
     req(p.dodge_steps >= 1, "dodge_steps", "must be at least 1")
     req(p.dodge_margin >= 0, "dodge_margin", "must be non-negative")
-    req(not p.dodge_rays or p.prediction == "oracle", "dodge_rays",
-        "needs filter.prediction: oracle (the scan tracker follows only the nearest point)")
+    req(not p.dodge_rays or p.prediction in ("oracle", "scan"), "dodge_rays",
+        "needs filter.prediction: oracle or scan (the velocities of the bodies under the returns)")
     req(p.dodge_points >= 1, "dodge_points", "must be at least 1")
     req(p.track_steps >= 1, "track_steps", "must be at least 1")
     req(p.track_deadband >= 0, "track_deadband", "must be non-negative")
     req(p.track_max_speed > p.track_deadband, "track_max_speed", "must exceed track_deadband")
+    req(p.track_gap > 0, "track_gap", "must be positive")
+    req(p.track_free >= 0, "track_free", "must be non-negative")
     return p

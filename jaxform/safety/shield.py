@@ -6,7 +6,7 @@ own lidar scan (the observation's d_obs, a_obs). The one exception is opt-in: `f
 oracle` (beyond the paper, its "oracle model to predict the future locations of nearby moving agents")
 also takes the velocities of the bodies under those points from the simulator (`oracle_velocities`).
 `filter.prediction: scan` estimates them from the robot's own last k observations instead
-(tracker.py), with no privileged information.
+(tracker.py), with no privileged information, with `filter.dodge_rays` those of every return too.
 """
 
 from __future__ import annotations
@@ -91,14 +91,15 @@ def point_velocities(fp: FilterParams, p: EnvParams, state: EnvState, obs: jax.A
     velocities for states and observations with leading batch dims B. track: `init_track`, then the
     memory this function returned last step (prediction "scan" only; None otherwise). With
     filter.dodge_rays under the certified check the velocities are (*B, N, 3 + R, 2): the three points',
-    then each lidar return's (`oracle_ray_velocities`) for the dodge."""
+    then each lidar return's (`oracle_ray_velocities`, or the tracker's `ray_velocities`) for the dodge."""
     if fp.prediction == "none" or fp.mode == "off":
         return None, track
     if fp.prediction == "scan":
         if track is None:
             raise ValueError("filter.prediction='scan' needs the tracker's memory: init_track(), then the track "
                              "point_velocities() returned at the last step")
-        f = lambda o, s, t: tracker.scan_velocities(o, s.pose, t, fp, p)  # noqa: E731
+        rays = fp.dodge_rays and fp.mode == "certified"
+        f = lambda o, s, t: tracker.scan_velocities(o, s.pose, t, fp, p, rays)  # noqa: E731
         in_axes = (0, 0, 0)
     elif fp.dodge_rays and fp.mode == "certified":  # each return's velocity after the three points, for the dodge
         f = lambda o, s, t: (jnp.concatenate([oracle_velocities(s, o, p), oracle_ray_velocities(s, o, p)], -2), t)  # noqa: E731
