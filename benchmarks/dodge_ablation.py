@@ -1,8 +1,10 @@
 """What removes the hits by dynamic obstacles under the certified check: the dodge's points and horizon.
 
     python benchmarks/dodge_ablation.py RUN [--agent-seeds 0] [--episodes 400] [--variants NAME ...] [--name NAME]
+                                            [--all-cases]
 
-On a trained run's actor, table more_obst's two dynamic cases (3 and 4 dynamic obstacles), certified,
+On a trained run's actor, table more_obst's two dynamic cases (3 and 4 dynamic obstacles; with --all-cases
+the five static ones too, where a dodge should change nothing), certified,
 on the same trials as `python -m jaxform.evaluate RUN --protocol more_obstacles` (the same keys, the
 first --episodes of them), for each variant of the filter's prediction and dodge (VARIANTS). Writes
 benchmarks/results/dodge_ablation.json (or NAME.json): success / collision / timeout per case, variant and seed.
@@ -45,6 +47,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="the evaluation seed (evaluate's --seed)")
     ap.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
     ap.add_argument("--name", default="dodge_ablation", help="results file: benchmarks/results/NAME.json")
+    ap.add_argument("--all-cases", action="store_true", help="the static cases too")
     args = ap.parse_args(argv)
     seeds = parse_seeds(args.agent_seeds)
 
@@ -59,7 +62,7 @@ def main(argv=None) -> int:
             every = cases("more_obstacles", sections["env"], args.episodes, sections["train"].eval_steps)
             row = {"agent_seed": s, "variant": name, "overrides": VARIANTS[name]}
             for i, case in enumerate(every):
-                if case.label not in DYNAMIC_CASES:
+                if case.label not in DYNAMIC_CASES and not args.all_cases:
                     continue
                 t0 = time.perf_counter()
                 r = summarise(case, case_records(act, case, fp, args.seed, i))  # evaluate's first --episodes trials
@@ -68,7 +71,7 @@ def main(argv=None) -> int:
             records.append(row)
             print(f"seed {s} {name:19s}: " + "; ".join(
                 f"{c}: {100 * row[c]['success']:.1f} / {100 * row[c]['collision']:.1f} / {100 * row[c]['timeout']:.1f}%"
-                for c in DYNAMIC_CASES) + " (success / collision / timeout)")
+                for c in row if isinstance(row[c], dict)) + " (success / collision / timeout)")
     write_results(args.name, records, {"run": args.run, "episodes": args.episodes, "eval_seed": args.seed,
                                               "wall_s": round(time.perf_counter() - t_all, 1)})
     return 0

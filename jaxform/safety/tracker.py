@@ -2,8 +2,8 @@
 
 Beyond the paper, like the oracle (`shield.oracle_velocities`), but from nothing a robot would not have
 on board: its pose (the paper assumes localisation) and its own observations, this step's and those of
-the last k = track_steps steps. The memory, `Track`, is each robot's last k scans' returns and its
-neighbours' last positions, in the world frame.
+the last k = track_steps steps. The memory, `Track`, is each robot's last k scans' returns, poses and
+ranges, and its neighbours' last positions, in the world frame.
 
 - Neighbours: their perceived positions, differenced over one step.
 - The body under the nearest obstacle point: it comes closer at the rate its distance shrinks beyond
