@@ -118,7 +118,7 @@ def ray_velocities(now: jax.Array, track: Track, fp: FilterParams, p: EnvParams)
     """(N, R, 2) velocity of the body under each of the robots' obstacle returns now (N, R, 2) (`returns`),
     from the scan of k steps ago in track (the module's docstring); 0 for returns on still bodies."""
 
-    def one(now, then, origin, reach):  # (R, 2), (R, 2), (3,), (R,) for one robot
+    def per_robot(now, then, origin, reach):  # (R, 2), (R, 2), (3,), (R,)
         r = now.shape[0]
         label, centroid = bodies(now, fp.track_gap)
         _, centroid_then = bodies(then, fp.track_gap)
@@ -138,8 +138,8 @@ def ray_velocities(now: jax.Array, track: Track, fp: FilterParams, p: EnvParams)
         neither = ~seen[j0] & ~seen[j1] & (dist + fp.track_free < p.lidar_max)
         j = jnp.where(seen[j0], j0, j1)
         edge = hit_then[j] - now
-        one = (seen[j0] != seen[j1]) & (reach[j] > dist + fp.track_free + 0.5 * jnp.sqrt(jnp.sum(edge * edge, -1)))
-        free = (both | neither | one) & (now[:, 0] < FAR / 2)  # (R,)
+        at_edge = (seen[j0] != seen[j1]) & (reach[j] > dist + fp.track_free + 0.5 * jnp.sqrt(jnp.sum(edge * edge, -1)))
+        free = (both | neither | at_edge) & (now[:, 0] < FAR / 2)  # (R,)
         moved = jnp.zeros(r + 1, bool).at[label].max(free)  # (R + 1,) bodies with a return in old free space
         # each body's nearest body k steps ago: its displacement
         gap = centroid[:, None] - centroid_then[None]  # (R + 1, R + 1, 2)
@@ -151,4 +151,4 @@ def ray_velocities(now: jax.Array, track: Track, fp: FilterParams, p: EnvParams)
         ok = moved & (speed > fp.track_deadband) & (speed < fp.track_max_speed) & (centroid[:, 0] < FAR / 2)
         return jnp.where(ok[label][:, None], vel[label], 0.0)  # (R, 2)
 
-    return jax.vmap(one)(now, track.hits[:, 0], track.poses[:, 0], track.ranges[:, 0])
+    return jax.vmap(per_robot)(now, track.hits[:, 0], track.poses[:, 0], track.ranges[:, 0])
