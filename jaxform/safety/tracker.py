@@ -2,8 +2,8 @@
 
 Beyond the paper, like the oracle (`shield.oracle_velocities`), but from nothing a robot would not have
 on board: its pose (the paper assumes localisation) and its own observations, this step's and those of
-the last k = track_steps steps. The memory, `Track`, is each robot's last k scans' returns, poses and
-ranges, and its neighbours' last positions, in the world frame.
+the last k = track_steps steps. The memory, `Track`, is each robot's last k scans' returns (with
+dodge_rays also their poses and ranges) and its neighbours' last positions, in the world frame.
 
 - Neighbours: their perceived positions, differenced over one step.
 - The body under the nearest obstacle point: it comes closer at the rate its distance shrinks beyond
@@ -51,8 +51,9 @@ FAR = 1e3  # m: where a return that is no obstacle (no hit, or a neighbour) is k
 class Track:
     hits: jax.Array  # (*B, N, k, R, 2) the last k scans' obstacle returns, oldest first, world frame; FAR where none
     nbrs: jax.Array  # (*B, N, 2, 2) the last perceived positions of the two neighbours
-    poses: jax.Array  # (*B, N, k, 3) where each of those scans was taken
-    ranges: jax.Array  # (*B, N, k, R) and their ranges, neighbours included (they hide what is behind them)
+    # with dodge_rays under the certified check only (`ray_velocities`; None otherwise):
+    poses: jax.Array | None = None  # (*B, N, k, 3) where each of those scans was taken
+    ranges: jax.Array | None = None  # (*B, N, k, R) and their ranges, neighbours included (they hide what is behind them)
 
 
 def returns(obs: jax.Array, pose: jax.Array, p: EnvParams) -> jax.Array:
@@ -69,13 +70,14 @@ def returns(obs: jax.Array, pose: jax.Array, p: EnvParams) -> jax.Array:
 
 def remember(obs: jax.Array, pose: jax.Array, fp: FilterParams, p: EnvParams, track: Track | None = None) -> Track:
     """One environment's memory after this step; from nothing (an episode's start) when track is None."""
-    now = (returns(obs, pose, p), pose, obs[:, : p.n_rays])  # (N, R, 2), (N, 3), (N, R)
+    now = [returns(obs, pose, p)]  # (N, R, 2)
+    if fp.dodge_rays and fp.mode == "certified":  # what ray_velocities needs: (N, 3), (N, R)
+        now += [pose, obs[:, : p.n_rays]]
     if track is None:
-        hits, poses, ranges = (jnp.repeat(x[:, None], fp.track_steps, 1) for x in now)
+        kept = [jnp.repeat(x[:, None], fp.track_steps, 1) for x in now]
     else:
-        hits, poses, ranges = (jnp.concatenate([old[:, 1:], x[:, None]], 1)
-                               for old, x in zip((track.hits, track.poses, track.ranges), now))
-    return Track(hits, perceived_points(obs, pose, p)[0], poses, ranges)
+        kept = [jnp.concatenate([old[:, 1:], x[:, None]], 1) for old, x in zip((track.hits, track.poses, track.ranges), now)]
+    return Track(kept[0], perceived_points(obs, pose, p)[0], *kept[1:])
 
 
 def scan_velocities(obs: jax.Array, pose: jax.Array, track: Track, fp: FilterParams, p: EnvParams, rays: bool = False):
