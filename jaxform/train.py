@@ -282,6 +282,10 @@ def train(sections, run_dir: str, resume: bool = False, progress: bool = True, l
         if src is not None:
             ts = restore(src, ts)
             prior_wall = _wall_so_far(run_dir, int(np.asarray(ts.iteration)[0]))
+    # Restored arrays are committed to their device, fresh ones are not, and the two lower to different
+    # programs: commit both, so that a resumed run builds the fresh run's program (and the persistent
+    # compilation cache serves it).
+    ts = jax.device_put(ts, jax.devices()[0])
     # wall_s in metrics counts training time across resumes (the time-to-result figures read it).
     t0 = time.perf_counter() - prior_wall
     last = {"t": t0, "it": int(np.asarray(ts.iteration)[0]), "episodes": 0.0, "goals": 0.0}
