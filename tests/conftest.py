@@ -1,4 +1,15 @@
+import os
 import shutil
+
+# Compiling was ~95% of this suite's time on a 2-core CPU: its programs compile for seconds and run for
+# milliseconds. XLA's quick settings (LLVM unoptimised, the classic CPU emitters) compile a training
+# segment ~4x faster and the suite ~3x. They change how fast the code runs; a 16-environment, 200-step
+# closed loop under the certified check gave the same events, step by step, either way (floats may
+# differ in their last bits, which the tests' tolerances allow). JAXFORM_TEST_XLA=default compiles as
+# the library does (the CLI and the benchmarks never set these flags).
+if os.environ.get("JAXFORM_TEST_XLA") != "default":
+    os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""), "--xla_backend_optimization_level=0",
+                                        "--xla_cpu_use_fusion_emitters=false"]).strip()
 
 import jax
 import jax.numpy as jnp
