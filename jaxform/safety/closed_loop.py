@@ -71,13 +71,10 @@ def run(key, p: env.EnvParams, fp: FilterParams, kind: str, n_envs: int, n_steps
     return out
 
 
-def approach_speeds(key, p: env.EnvParams, fps, n_envs: int, n_steps: int):
-    """Random actions, unfiltered, in E environments: each tracker's (one per FilterParams in fps, on
-    the same steps) and the oracle's approach speed along the ray to each robot's nearest obstacle
-    point, whether the body under it moves, and its distance. Returns numpy (F, M), (M,), (M,), (M,)
-    over the M = (T - 1) E N robot-steps after the first (which has nothing to compare with)."""
-    import numpy as np
-
+def _random_rollout(key, p: env.EnvParams, fps, n_envs: int, n_steps: int, record, check=None):
+    """Uniform random actions in E environments, passed through the certified check with `check`'s
+    params (unfiltered without), every tracker of `fps` (FilterParams) updated on the same steps.
+    Stacks record(state, obs, vels) over the steps, vels being each tracker's point_velocities."""
     lo, hi = env.action_bounds(p)
 
     @jax.jit
@@ -88,18 +85,34 @@ def approach_speeds(key, p: env.EnvParams, fps, n_envs: int, n_steps: int):
         def body(c, k):
             obs, s, tracks = c
             vels, tracks = zip(*(point_velocities(fp, p, s, obs, t) for fp, t in zip(fps, tracks)))
-            orc = jax.vmap(oracle_velocities, (0, 0, None))(s, obs, p)  # (E, N, 3, 2)
-            q = jax.vmap(lambda o, x: perceived_points(o, x, p)[1])(obs, s.pose)  # (E, N, 2)
-            d = obs[..., column(p, "d_obs")]  # (E, N)
-            ray = (q - s.pose[..., :2]) / d[..., None]
+            out = record(s, obs, vels)
             a = jax.random.uniform(k, (n_envs, p.n_robots, 2), minval=lo, maxval=hi)
+            if check is not None:
+                a, _ = jax.vmap(jax.vmap(lambda ai, r: certify(ai, r, check)))(a, obs[..., : p.n_rays])
             obs2, s2, _, term, trunc, _ = jax.vmap(env.step, (0, 0, 0, None))(jax.random.split(k, n_envs), s, a, p)
             tracks = [restart_track(fp, p, t, term | trunc, s2, obs2) for fp, t in zip(fps, tracks)]
-            est = jnp.stack([jnp.sum(-v[..., 2, :] * ray, -1) for v in vels])  # (F, E, N)
-            return (obs2, s2, tracks), (est, jnp.sum(-orc[..., 2, :] * ray, -1), jnp.sum(orc[..., 2, :] ** 2, -1) > 1e-4, d)
+            return (obs2, s2, tracks), out
         return jax.lax.scan(body, (obs, s, [init_track(fp, p, s, obs) for fp in fps]), jax.random.split(k1, n_steps))[1]
 
-    est, true, moving, d = (np.asarray(x)[1:] for x in go(key))
+    return go(key)
+
+
+def approach_speeds(key, p: env.EnvParams, fps, n_envs: int, n_steps: int):
+    """Random actions, unfiltered, in E environments: each tracker's (one per FilterParams in fps, on
+    the same steps) and the oracle's approach speed along the ray to each robot's nearest obstacle
+    point, whether the body under it moves, and its distance. Returns numpy (F, M), (M,), (M,), (M,)
+    over the M = (T - 1) E N robot-steps after the first (which has nothing to compare with)."""
+    import numpy as np
+
+    def record(s, obs, vels):
+        orc = jax.vmap(oracle_velocities, (0, 0, None))(s, obs, p)  # (E, N, 3, 2)
+        q = jax.vmap(lambda o, x: perceived_points(o, x, p)[1])(obs, s.pose)  # (E, N, 2)
+        d = obs[..., column(p, "d_obs")]  # (E, N)
+        ray = (q - s.pose[..., :2]) / d[..., None]
+        est = jnp.stack([jnp.sum(-v[..., 2, :] * ray, -1) for v in vels])  # (F, E, N)
+        return est, jnp.sum(-orc[..., 2, :] * ray, -1), jnp.sum(orc[..., 2, :] ** 2, -1) > 1e-4, d
+
+    est, true, moving, d = (np.asarray(x)[1:] for x in _random_rollout(key, p, fps, n_envs, n_steps, record))
     return np.moveaxis(est, 1, 0).reshape(len(fps), -1), true.ravel(), moving.ravel(), d.ravel()
 
 
@@ -111,24 +124,10 @@ def ray_speeds(key, p: env.EnvParams, fp: FilterParams, n_envs: int, n_steps: in
     no return: an offset of FAR."""
     import numpy as np
 
-    lo, hi = env.action_bounds(p)
-    k_steps = fp.track_steps
+    def record(s, obs, vels):
+        orc = jax.vmap(oracle_ray_velocities, (0, 0, None))(s, obs, p)  # (E, N, R, 2)
+        rel = jax.vmap(lambda o, x: tracker_returns(o, x, p))(obs, s.pose) - s.pose[..., None, :2]
+        return vels[0][..., 3:, :], orc, rel
 
-    @jax.jit
-    def go(key):
-        k0, k1 = jax.random.split(key)
-        obs, s = jax.vmap(env.reset, (0, None))(jax.random.split(k0, n_envs), p)
-
-        def body(c, k):
-            obs, s, track = c
-            vel, track = point_velocities(fp, p, s, obs, track)
-            orc = jax.vmap(oracle_ray_velocities, (0, 0, None))(s, obs, p)  # (E, N, R, 2)
-            rel = jax.vmap(lambda o, x: tracker_returns(o, x, p))(obs, s.pose) - s.pose[..., None, :2]
-            a = jax.random.uniform(k, (n_envs, p.n_robots, 2), minval=lo, maxval=hi)
-            a, _ = jax.vmap(jax.vmap(lambda ai, r: certify(ai, r, fp)))(a, obs[..., : p.n_rays])
-            obs2, s2, _, term, trunc, _ = jax.vmap(env.step, (0, 0, 0, None))(jax.random.split(k, n_envs), s, a, p)
-            track = restart_track(fp, p, track, term | trunc, s2, obs2)
-            return (obs2, s2, track), (vel[..., 3:, :], orc, rel)
-        return jax.lax.scan(body, (obs, s, init_track(fp, p, s, obs)), jax.random.split(k1, n_steps))[1]
-
-    return tuple(np.asarray(x)[k_steps:].reshape(-1, 2) for x in go(key))
+    out = _random_rollout(key, p, [fp], n_envs, n_steps, record, check=fp)
+    return tuple(np.asarray(x)[fp.track_steps:].reshape(-1, 2) for x in out)
