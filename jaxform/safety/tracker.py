@@ -68,9 +68,11 @@ def returns(obs: jax.Array, pose: jax.Array, p: EnvParams) -> jax.Array:
     return jnp.where(keep[..., None], hits, FAR)
 
 
-def remember(obs: jax.Array, pose: jax.Array, fp: FilterParams, p: EnvParams, track: Track | None = None) -> Track:
-    """One environment's memory after this step; from nothing (an episode's start) when track is None."""
-    now = [returns(obs, pose, p)]  # (N, R, 2)
+def remember(obs: jax.Array, pose: jax.Array, fp: FilterParams, p: EnvParams, track: Track | None = None,
+             hits: jax.Array | None = None) -> Track:
+    """One environment's memory after this step; from nothing (an episode's start) when track is None.
+    hits: this scan's `returns`, where the caller has them already."""
+    now = [returns(obs, pose, p) if hits is None else hits]  # (N, R, 2)
     if fp.dodge_rays and fp.mode == "certified":  # what ray_velocities needs: (N, 3), (N, R)
         now += [pose, obs[:, : p.n_rays]]
     if track is None:
@@ -94,9 +96,10 @@ def scan_velocities(obs: jax.Array, pose: jax.Array, track: Track, fp: FilterPar
     ray = (q - pose[:, :2]) / jnp.maximum(d_now, p.lidar_min)[:, None]  # (N, 2) unit; d_now >= lidar_min
     obstacle_vel = jnp.where(approach[:, None], -u[:, None] * ray, 0.0)  # (N, 2)
     vel = [nbr_vel, obstacle_vel[:, None]]
+    hits = returns(obs, pose, p)  # (N, R, 2) this scan's returns: the memory's newest, and the rays' now
     if rays:
-        vel.append(ray_velocities(returns(obs, pose, p), track, fp, p))
-    return jnp.concatenate(vel, 1), remember(obs, pose, fp, p, track)
+        vel.append(ray_velocities(hits, track, fp, p))
+    return jnp.concatenate(vel, 1), remember(obs, pose, fp, p, track, hits)
 
 
 def bodies(hits: jax.Array, gap: float):
