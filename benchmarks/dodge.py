@@ -1,8 +1,11 @@
 """filter.prediction oracle and scan against the paper's fixed points: closed-loop hits and the filter's cost.
 
     python benchmarks/dodge.py [--part closed_loop cost tracker tracker_rays] [--envs 128] [--steps 300] [--batch 1024]
+                               [--predictions NAME ...] [--suffix S]
 
-Writes benchmarks/results/dodge_closed_loop.json, dodge_cost.json, dodge_tracker.json and dodge_tracker_rays.json.
+Writes benchmarks/results/dodge_closed_loop.json, dodge_cost.json, dodge_tracker.json and dodge_tracker_rays.json
+(dodge_PART_S.json with --suffix S). --predictions: the columns of closed_loop and cost (PREDICTIONS; the
+first is the one the ratios divide by).
 
 - Closed loop among 3-4 dynamic obstacles (0.3 m/s, they do not yield), N = 3, 5, 8, proposals
   still (every robot waits), random and adversarial (full speed at the nearest obstacle), each through
@@ -41,6 +44,11 @@ DYNAMIC = dict(n_dynamic_min=3, n_dynamic_max=4, dynamic_speed_max=0.3)
 PREDICTIONS = {"none": {}, "oracle": dict(prediction="oracle"), "scan": dict(prediction="scan"),
                "oracle_rays": dict(prediction="oracle", dodge_rays=True, dodge_steps=30),
                "scan_rays": dict(prediction="scan", dodge_rays=True, dodge_steps=30, track_steps=10)}
+# and kept off the walls, with turns in place before driving away (filter.dodge_box, filter.dodge_turns)
+WALLS = dict(dodge_box=True, dodge_turns=(5, 10, 15, 20))
+PREDICTIONS.update({"oracle_rays_box_turns": {**PREDICTIONS["oracle_rays"], **WALLS},
+                    "scan_rays_box_turns": {**PREDICTIONS["scan_rays"], **WALLS}})
+DEFAULT_PREDICTIONS = ("none", "oracle", "scan", "oracle_rays", "scan_rays")
 
 
 def closed_loop(args):
@@ -58,18 +66,18 @@ def closed_loop(args):
         p = env.check_env_params(env.EnvParams(n_robots=n, max_steps=args.steps, stuck_ends=False, **DYNAMIC))
         for kind in ("still", "random", "adversarial"):
             row = {"robots": n, "proposals": kind}
-            for pred in PREDICTIONS:
+            for pred in args.predictions:
                 out = go(jax.random.PRNGKey(n), p, FilterParams(mode="certified", **PREDICTIONS[pred]), kind, args.envs, args.steps)
                 out = {k: np.asarray(v) for k, v in out.items()}
                 row[pred] = {"episodes": int(out["done"].sum() + args.envs), "collisions_obstacle": int(out["obstacle"].sum()),
                              "collisions_wall": int(out["wall"].sum()), "collisions_robot": int(out["robot"].sum()),
                              "collisions_while_moving": int(out["hit_while_moving"].sum())}
-            a = row["none"]
-            for pred in list(PREDICTIONS)[1:]:
+            a = row[args.predictions[0]]
+            for pred in args.predictions[1:]:
                 row[f"hits_ratio_{pred}"] = row[pred]["collisions_obstacle"] / max(a["collisions_obstacle"], 1)
             records.append(row)
-            col = lambda k: "/".join(str(row[v][k]) for v in PREDICTIONS)  # noqa: E731
-            print(f"N={n} {kind:11s}: obstacle hits {col('collisions_obstacle')} ({' / '.join(PREDICTIONS)}); "
+            col = lambda k: "/".join(str(row[v][k]) for v in args.predictions)  # noqa: E731
+            print(f"N={n} {kind:11s}: obstacle hits {col('collisions_obstacle')} ({' / '.join(args.predictions)}); "
                   f"episodes {col('episodes')}; wall {col('collisions_wall')}; robot {col('collisions_robot')}; "
                   f"while moving {col('collisions_while_moving')}")
     return records
@@ -91,7 +99,7 @@ def step_cost(args):
         for spec in ("fast:10", "gated:6"):
             row = {"mode": mode, "solver": spec, "batch": b}
             runs = {}
-            for pred in PREDICTIONS:
+            for pred in args.predictions:
                 fp = filter_variant(spec, FilterParams(mode=mode, **PREDICTIONS[pred]))
 
                 def body(c, k, fp=fp):
@@ -117,12 +125,13 @@ def step_cost(args):
                     run_[2] = min(run_[2], time.perf_counter() - t0)
             for pred, run_ in runs.items():
                 row[pred]["us_per_robot_step"] = 1e6 * run_[2] / (args.timed_steps * b * p.n_robots)
-            for pred in list(PREDICTIONS)[1:]:
-                row[f"overhead_ratio_{pred}"] = row[pred]["us_per_robot_step"] / row["none"]["us_per_robot_step"]
+            base = args.predictions[0]
+            for pred in args.predictions[1:]:
+                row[f"overhead_ratio_{pred}"] = row[pred]["us_per_robot_step"] / row[base]["us_per_robot_step"]
             records.append(row)
-            us = " / ".join(f"{row[k]['us_per_robot_step']:.2f}" for k in PREDICTIONS)
-            ratios = ", ".join(f"x{row[f'overhead_ratio_{k}']:.2f}" for k in list(PREDICTIONS)[1:])
-            print(f"{mode:9s} {spec:8s}: {us} us per robot-step (env + filter), {' / '.join(PREDICTIONS)}; {ratios}")
+            us = " / ".join(f"{row[k]['us_per_robot_step']:.2f}" for k in args.predictions)
+            ratios = ", ".join(f"x{row[f'overhead_ratio_{k}']:.2f}" for k in args.predictions[1:])
+            print(f"{mode:9s} {spec:8s}: {us} us per robot-step (env + filter), {' / '.join(args.predictions)}; {ratios}")
     return records
 
 
@@ -197,12 +206,14 @@ def main():
     ap.add_argument("--batch", type=int, default=1024, help="environments in the step-cost figure")
     ap.add_argument("--timed-steps", type=int, default=20)
     ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--predictions", nargs="+", choices=list(PREDICTIONS), default=list(DEFAULT_PREDICTIONS))
+    ap.add_argument("--suffix", default="", help="results file: dodge_PART_SUFFIX.json")
     args = ap.parse_args()
     for part, fn in (("closed_loop", closed_loop), ("cost", step_cost), ("tracker", tracker), ("tracker_rays", tracker_rays)):
         if part in args.part:
             t0 = time.perf_counter()
             records = fn(args)
-            write_results(f"dodge_{part}", records, {"wall_s": time.perf_counter() - t0})
+            write_results(f"dodge_{part}" + (f"_{args.suffix}" if args.suffix else ""), records, {"wall_s": time.perf_counter() - t0})
 
 
 if __name__ == "__main__":

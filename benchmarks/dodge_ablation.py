@@ -35,6 +35,13 @@ VARIANTS = {
     # every return from the robot's own scans (tracker.ray_velocities), over k = 5 or 10 steps
     "scan_rays_3s_k5": ["filter.prediction=scan", "filter.dodge_rays=true", "filter.dodge_steps=30"],
     "scan_rays_3s": ["filter.prediction=scan", "filter.dodge_rays=true", "filter.dodge_steps=30", "filter.track_steps=10"],
+    # and kept off the walls (filter.dodge_box), with turns in place before driving away (filter.dodge_turns)
+    "rays_3s_box": RAYS + ["filter.dodge_steps=30", "filter.dodge_box=true"],
+    "rays_3s_box_turns": RAYS + ["filter.dodge_steps=30", "filter.dodge_box=true", "filter.dodge_turns=[5,10,15,20]"],
+    "scan_rays_3s_box": ["filter.prediction=scan", "filter.dodge_rays=true", "filter.dodge_steps=30", "filter.track_steps=10",
+                         "filter.dodge_box=true"],
+    "scan_rays_3s_box_turns": ["filter.prediction=scan", "filter.dodge_rays=true", "filter.dodge_steps=30",
+                               "filter.track_steps=10", "filter.dodge_box=true", "filter.dodge_turns=[5,10,15,20]"],
 }
 DYNAMIC_CASES = ("3 dynamic", "4 dynamic")
 

@@ -352,3 +352,33 @@ def test_case_summary_over_seeds_by_hand(tmp_path, capsys):
     assert "| 3 dynamic | 60.0 ± 10.0% (50.0, 70.0) |" in capsys.readouterr().out
     with pytest.raises(SystemExit, match=r"seed\(s\) \[2\]"):
         case_summary.main(args + ["--agent-seeds", "0,2"])
+
+
+def test_dodge_hits_classes_by_hand():
+    """benchmarks/dodge_hits.py: each episode that ends with an obstacle hit gets its class from the trace
+    (at the wall, driven there by a dodge or not; after a bounce; unseen; caught), and the others none."""
+    import os
+    import sys
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
+    import dodge_hits
+
+    E, T, N, M = 5, 60, 3, 1
+    tr = {"pose": np.zeros((E, T, N, 3)), "fallback": np.zeros((E, T, N), int), "dyn_pos": np.full((E, T, M, 2), 2.0),
+          "dyn_vel": np.full((E, T, M, 2), 0.2), "dyn_r": np.full((E, T, M), 0.2), "seen": np.ones((E, T, N, M), int),
+          "given": np.ones((E, T, N, M), int), "hit": np.zeros((E, T, N), bool), "done": np.zeros((E, T), bool)}
+    for e in range(1, E):  # episode 0 times out unhit; the others end at step 50 with robot 1 hit
+        tr["done"][e, 50] = tr["hit"][e, 50, 1] = True
+    # 1 and 2: robot 1 drives east to 0.3 m from the wall, on its last step closer by a dodge in 1 only
+    for e in (1, 2):
+        tr["pose"][e, :, 1, 0] = np.minimum(4.0 + 0.05 * np.arange(T), 4.7)
+    tr["fallback"][1, 12, 1] = 3  # the step from 4.60 to 4.65 m; 4.65 -> 4.70 is step 13
+    tr["fallback"][1, 13, 1] = 3
+    tr["dyn_vel"][3, 30:, 0, 0] = -0.2  # 3: the obstacle turned back off a wall 20 steps before
+    tr["given"][4, 20:] = 0  # 4: the last 30 of its 40 steps seen, no velocity given
+    recs = dodge_hits.classify(tr, arena_half=5.0)
+    assert [(r["episode"], r["class"], r["by_dodge"]) for r in recs] == [
+        (1, "wall", True), (2, "wall", False), (3, "bounce", False), (4, "unseen", False)]
+    assert recs[0]["wall_m"] == pytest.approx(0.3) and recs[0]["robot"] == 1
+    tr["given"][4, 20:] = 1
+    assert dodge_hits.classify(tr, arena_half=5.0)[3]["class"] == "caught"

@@ -96,12 +96,13 @@ def test_oracle_velocities_by_hand(state_factory):
     np.testing.assert_allclose(np.asarray(look(s2)[1])[1, 2], [0.5, 0.0], atol=1e-6)
 
 
-def dodge_scene(state_factory, fp: FilterParams, circles=()):
+def dodge_scene(state_factory, fp: FilterParams, circles=(), pose=((0.0, 0.0, 0.0), (-1.0, 0.6, 0.0), (-1.0, -0.6, 0.0)),
+                dynamic=((0.0, 2.0, 0.2, 0.0, -0.3),)):
     """Robot 0 of a formation stands still (its policy asks a = 0) while a dynamic cylinder drives
-    straight at it from the side at 0.3 m/s. Returns per-step (hit, robot 0's fallback index)."""
+    straight at it from the side at 0.3 m/s (by default). Returns per step: hit, robot 0's fallback index
+    and position (2,)."""
     p = env.EnvParams(n_robots=3, n_static_max=len(circles), n_dynamic_max=1, max_steps=200, stuck_ends=False)
-    pose = [[0.0, 0.0, 0.0], [-1.0, 0.6, 0.0], [-1.0, -0.6, 0.0]]
-    s = state_factory(p, pose, target=(-3.5, 3.5), circles=circles, dynamic=[(0.0, 2.0, 0.2, 0.0, -0.3)])
+    s = state_factory(p, pose, target=(-3.5, 3.5), circles=circles, dynamic=dynamic)
 
     @jax.jit
     def go(s):
@@ -110,19 +111,19 @@ def dodge_scene(state_factory, fp: FilterParams, circles=()):
             vel, track = point_velocities(fp, p, s, obs, track)
             a, warm, info = filter_actions(fp, p, s.pose, obs, jnp.zeros((3, 2)), warm, vel)
             obs, s, _, _, _, inf = env.step(k, s, a, p)
-            return (obs, s, warm, track), (inf["collision_obstacle"][0], info.get("fallback", jnp.zeros(3, jnp.int32))[0])
+            return (obs, s, warm, track), (inf["collision_obstacle"][0], info.get("fallback", jnp.zeros(3, jnp.int32))[0],
+                                           s.pose[0, :2])
         obs, _ = observe(s, p, scan(s, p))
         c = (obs, s, jnp.zeros((3, 20, 2)), init_track(fp, p, s, obs))
         return jax.lax.scan(body, c, jax.random.split(jax.random.PRNGKey(1), 80))[1]
 
-    hit, fallback = go(s)
-    return np.asarray(hit), np.asarray(fallback)
+    return tuple(np.asarray(x) for x in go(s))
 
 
 def test_the_dodge_steps_out_of_the_way(state_factory):
-    hit, _ = dodge_scene(state_factory, FilterParams(mode="certified"))
+    hit, _, _ = dodge_scene(state_factory, FilterParams(mode="certified"))
     assert hit.any()  # held in place, passive safety only: the cylinder drives into it
-    hit, fallback = dodge_scene(state_factory, FilterParams(mode="certified", prediction="oracle"))
+    hit, fallback, _ = dodge_scene(state_factory, FilterParams(mode="certified", prediction="oracle"))
     assert not hit.any() and (fallback == 3).any()
 
 
@@ -132,12 +133,50 @@ def test_the_dodge_on_every_return_sees_past_the_nearest_point(state_factory):
     dodge on every return (dodge_rays) steps aside in time, on the oracle's velocities and on those the
     robot's own scans give (prediction scan)."""
     behind = [(0.0, -0.45, 0.15)]  # its surface 0.3 m below robot 0, on the side away from the body
-    hit, _ = dodge_scene(state_factory, FilterParams(mode="certified", prediction="oracle"), behind)
+    hit, _, _ = dodge_scene(state_factory, FilterParams(mode="certified", prediction="oracle"), behind)
     assert hit.any()
     for prediction in ("oracle", "scan"):
-        hit, fallback = dodge_scene(state_factory, FilterParams(mode="certified", prediction=prediction, dodge_rays=True,
-                                                                dodge_steps=30, track_steps=10), behind)
+        hit, fallback, _ = dodge_scene(state_factory, FilterParams(mode="certified", prediction=prediction, dodge_rays=True,
+                                                                   dodge_steps=30, track_steps=10), behind)
         assert not hit.any() and (fallback == 3).any(), prediction
+
+
+def test_the_dodge_keeps_off_the_walls(state_factory):
+    """Robot 0 faces the east wall from 0.7 m while a dynamic cylinder sweeps south along it, its path
+    0.1 m in front of the robot. The dodge on every return drives the robot at the wall, out of the
+    state box, where the bound holds it (every move fails it so close to the wall) and the cylinder hits
+    it. Scored against the state box too (dodge_box), with turns in place before driving away
+    (dodge_turns), the robot turns away inside the box and is not hit."""
+    pose = ((4.3, 0.0, 0.0), (3.3, 0.6, 0.0), (3.3, -0.6, 0.0))
+    dynamic = ((4.5, 2.0, 0.2, 0.0, -0.3),)
+    for prediction in ("oracle", "scan"):
+        fp = FilterParams(mode="certified", prediction=prediction, dodge_rays=True, dodge_steps=30, track_steps=10)
+        hit, _, xy = dodge_scene(state_factory, fp, pose=pose, dynamic=dynamic)
+        assert hit.any() and xy[:, 0].max() > fp.state_box, prediction
+        hit, fallback, xy = dodge_scene(state_factory, fp.replace(dodge_box=True, dodge_turns=(5, 10, 15, 20)),
+                                        pose=pose, dynamic=dynamic)
+        assert not hit.any() and (fallback == 3).any() and np.abs(xy).max() < fp.state_box, prediction
+
+
+def test_dodge_plans_and_box_gap_by_hand():
+    from jaxform.safety.certify import box_gap, dodge_plans, positions
+
+    fp = FilterParams(mode="certified", prediction="oracle", dodge_steps=30, dodge_turns=(5, 20))
+    a = jnp.array([0.3, 0.2])
+    plans = np.asarray(dodge_plans(a, fp))  # (9 + 4, 30, 2)
+    assert plans.shape == (13, 30, 2)
+    np.testing.assert_allclose(plans[0], np.tile([0.3, 0.2], (30, 1)), rtol=1e-6)  # the chosen action, held
+    np.testing.assert_allclose(plans[6], np.tile([0.0, 0.75], (30, 1)))  # a turn in place, held
+    for row, (m, sign) in enumerate(((5, 1), (5, -1), (20, 1), (20, -1)), start=9):
+        np.testing.assert_allclose(plans[row, :m], np.tile([0.0, sign * 0.75], (m, 1)))
+        np.testing.assert_allclose(plans[row, m:], np.tile([0.75, 0.0], (30 - m, 1)))
+    # turn 20 steps to the left from heading 0 (1.5 rad), then 10 steps straight at 0.075 m per step
+    xs = np.asarray(positions(jnp.zeros(3), jnp.asarray(plans), fp))  # (13, 30, 2)
+    np.testing.assert_allclose(xs[11, 19], [0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(xs[11, 29], 0.75 * np.array([np.cos(1.5), np.sin(1.5)]), atol=1e-5)
+    # the box: on the dodge's trigger at the state box's edge, less how far the positions leave it
+    xs = jnp.array([[[0.0, 0.0], [4.0, 1.0]], [[4.75, 0.0], [0.0, -4.9]]])
+    np.testing.assert_allclose(np.asarray(box_gap(xs, fp)), [0.65 + 0.25, -0.25 + 0.25], atol=1e-6)
 
 
 def test_oracle_ray_velocities_by_hand(state_factory):
@@ -201,9 +240,9 @@ def test_the_dodge_scores_the_nearest_moving_returns():
 
 def test_the_dodge_keeps_the_guarantee_and_cuts_the_hits():
     """Robots that stand still among 4 dynamic obstacles (the proposal the check cannot save): with
-    the dodge, on the oracle's velocities or on the robots' own scans (prediction scan), still no
-    collision while moving and none with walls or robots, and far fewer robots driven into than
-    without it, on the same episodes."""
+    the dodge, on the oracle's velocities or on the robots' own scans (prediction scan), kept off the
+    walls and turning before driving away or not, still no collision while moving and none with walls or
+    robots, and far fewer robots driven into than without it, on the same episodes."""
     p = env.EnvParams(n_robots=3, n_dynamic_min=4, n_dynamic_max=4, dynamic_speed_max=0.3, max_steps=200,
                       stuck_ends=False)
     go = jax.jit(run, static_argnums=(1, 2, 3, 4, 5))
@@ -213,7 +252,9 @@ def test_the_dodge_keeps_the_guarantee_and_cuts_the_hits():
                             ("oracle", FilterParams(mode="certified", prediction="oracle")),
                             ("oracle_rays", FilterParams(mode="certified", prediction="oracle", **rays)),
                             ("scan", FilterParams(mode="certified", prediction="scan")),
-                            ("scan_rays", FilterParams(mode="certified", prediction="scan", **rays)))}
+                            ("scan_rays", FilterParams(mode="certified", prediction="scan", **rays)),
+                            ("scan_rays_walls", FilterParams(mode="certified", prediction="scan", dodge_box=True,
+                                                             dodge_turns=(5, 10, 15, 20), **rays)))}
     for name, o in out.items():
         assert not np.any(o["hit_while_moving"]), name
         assert not np.any(o["wall"] | o["robot"]), name
@@ -221,6 +262,7 @@ def test_the_dodge_keeps_the_guarantee_and_cuts_the_hits():
     assert hits["plain"] >= 15 and hits["oracle"] < 0.25 * hits["plain"] and hits["scan"] < 0.5 * hits["plain"], hits
     assert hits["oracle_rays"] < 0.5 * hits["oracle"], hits  # every return, over 3 s: half the hits again, at least
     assert hits["scan_rays"] <= hits["scan"] and hits["scan_rays"] < 0.25 * hits["plain"], hits
+    assert hits["scan_rays_walls"] <= hits["scan_rays"], hits  # kept off the walls, turning before driving away
 
 
 def test_prediction_errors():
@@ -228,6 +270,10 @@ def test_prediction_errors():
         config.load_dict({"filter": {"prediction": "kalman"}})
     with pytest.raises(config.ConfigError, match="filter.dodge_rays: needs filter.prediction: oracle or scan"):
         config.load_dict({"filter": {"dodge_rays": True}})
+    with pytest.raises(config.ConfigError, match="filter.dodge_box: needs filter.prediction: oracle or scan"):
+        config.load_dict({"filter": {"dodge_box": True}})
+    with pytest.raises(config.ConfigError, match="filter.dodge_turns: each must be an integer in 1..dodge_steps - 1"):
+        config.load_dict({"filter": {"prediction": "oracle", "dodge_steps": 30, "dodge_turns": [5, 30]}})
     with pytest.raises(config.ConfigError, match="filter.dodge_points: must be at least 1"):
         config.load_dict({"filter": {"prediction": "oracle", "dodge_rays": True, "dodge_points": 0}})
     p = env.EnvParams()

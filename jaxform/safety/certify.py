@@ -17,7 +17,7 @@ So clearance(p') >= min_j |x - p'| - rho - corner_margin - other_speed dt.
 The dodge (with `filter.prediction` oracle or scan, beyond the paper): the bound keeps a robot that moves
 safe, but a robot held in place can still be driven into by a body that does not yield. Given the
 velocity of the body under the nearest obstacle point (or, with dodge_rays, under each return), each
-candidate action is held for dodge_steps and scored by its smallest predicted distance to those points
+candidate action is held for dodge_steps (or, with dodge_turns, turns in place first and then drives) and scored by its smallest predicted distance to those points
 that move, at constant velocity. When the chosen action's score falls below collision_dist +
 dodge_margin, the certified candidate with the best score is sent instead. Every candidate sent is still
 certified (or a turn in place), so the guarantee holds.
@@ -52,26 +52,48 @@ def clearance_bound(ranges: jax.Array, v: jax.Array, p: FilterParams) -> jax.Arr
     return jnp.min(d) - p.body_radius - p.corner_margin - p.other_speed * p.dt
 
 
-def predicted_gap(pose: jax.Array, actions: jax.Array, points: jax.Array, velocities: jax.Array, p: FilterParams):
-    """(K,) smallest distance over the next dodge_steps between the robot at pose (3,) holding each
-    of actions (K, 2) and the points (P, 2) that move, each at its velocity (P, 2); inf if none moves
-    (near a static point the bound alone keeps the robot safe)."""
-    steps = p.dodge_steps
-    k = jnp.arange(1, steps + 1, dtype=pose.dtype)[:, None, None] * p.dt  # (S, 1, 1)
+def positions(pose: jax.Array, plans: jax.Array, p: FilterParams) -> jax.Array:
+    """(K, S, 2) where the robot at pose (3,) is over the next S steps under each of plans (K, S, 2)."""
+    return jax.vmap(lambda u: rollout(pose, u, p.dt)[1:, :2])(plans)
+
+
+def predicted_gap(xs: jax.Array, points: jax.Array, velocities: jax.Array, p: FilterParams):
+    """(K,) smallest distance between the held positions xs (K, S, 2) and the points (P, 2) that move,
+    each at its velocity (P, 2); inf if none moves (near a static point the bound alone keeps the robot
+    safe)."""
+    k = jnp.arange(1, xs.shape[1] + 1, dtype=xs.dtype)[:, None, None] * p.dt  # (S, 1, 1)
     where = points[None] + k * velocities[None]  # (S, P, 2)
-    xs = jax.vmap(lambda u: rollout(pose, jnp.broadcast_to(u, (steps, 2)), p.dt)[1:, :2])(actions)  # (K, S, 2)
     gap = xs[:, :, None, :] - where[None]  # (K, S, P, 2)
     dist = jnp.sqrt(jnp.sum(gap * gap, -1) + 1e-12)
     moves = jnp.sum(velocities * velocities, -1) > 1e-4  # (P,)
     return jnp.min(jnp.where(moves, dist, jnp.inf), (-2, -1))
 
 
-def dodge_candidates(a: jax.Array, p: FilterParams) -> jax.Array:
-    """(9, 2): the filtered action, then full and half speed straight or turning either way, and turns
-    in place either way."""
-    v, w = p.v_max, p.w_max
+def box_gap(xs: jax.Array, p: FilterParams) -> jax.Array:
+    """(K,) the held positions xs (K, S, 2) against the state box (the arena the NMPC keeps the robots
+    in), on the dodge's scale: collision_dist + dodge_margin (the dodge's trigger) on the box's edge,
+    less how far the positions leave it. A robot pressed against a wall is held there by the bound
+    (the wall's returns count as bodies that may move at other_speed), so a dodge that leaves the
+    box trades a pass by a body for a trap (docs/safety.md, "Dodging into the walls")."""
+    inside = p.state_box - jnp.max(jnp.abs(xs), -1)  # (K, S) > 0 inside the box
+    return jnp.min(inside, -1) + p.collision_dist + p.dodge_margin
+
+
+def dodge_plans(a: jax.Array, p: FilterParams) -> jax.Array:
+    """(9 + 2 len(dodge_turns), S, 2) the dodge's candidates over S = dodge_steps: the filtered action,
+    then full and half speed straight or turning either way, and turns in place either way, each held;
+    then, for each m in dodge_turns, a turn in place either way for m steps and full speed straight after.
+    A held action cannot turn a robot that faces the body away from it in time (a half turn takes
+    4.2 s at w_max), and a turn in place scores the same either way while it lasts; the turns then
+    go say which way to turn."""
+    v, w, steps = p.v_max, p.w_max, p.dodge_steps
     fixed = jnp.array([[v, 0.0], [v, w], [v, -w], [0.5 * v, w], [0.5 * v, -w], [0.0, w], [0.0, -w], [0.5 * v, 0.0]])
-    return jnp.concatenate([a[None], fixed.astype(a.dtype)], 0)
+    held = jnp.concatenate([a[None], fixed.astype(a.dtype)], 0)  # (9, 2)
+    plans = [jnp.broadcast_to(held[:, None], (9, steps, 2))]
+    for m in p.dodge_turns:
+        turning = (jnp.arange(steps) < m)[:, None]  # (S, 1)
+        plans += [jnp.where(turning, jnp.array([0.0, s * w]), jnp.array([v, 0.0]))[None].astype(a.dtype) for s in (1.0, -1.0)]
+    return jnp.concatenate(plans, 0)
 
 
 def certify(a: jax.Array, ranges: jax.Array, p: FilterParams, threat=None):
@@ -103,11 +125,16 @@ def certify(a: jax.Array, ranges: jax.Array, p: FilterParams, threat=None):
         near = jnp.where(jnp.sum(velocities * velocities, -1) > 1e-4, jnp.sum(gap * gap, -1), jnp.inf)  # (P,)
         pick = jax.lax.top_k(-near, p.dodge_points)[1]
         points, velocities = points[pick], jnp.where(jnp.isfinite(near[pick])[:, None], velocities[pick], 0.0)
-    dodges = dodge_candidates(candidates[k], p)  # (9, 2), the chosen one first
-    gaps = predicted_gap(pose, dodges, points, velocities, p)  # (9,), inf unless a point moves
+    plans = dodge_plans(candidates[k], p)  # (K, S, 2), the chosen action held first
+    dodges = plans[:, 0]  # (K, 2) what each sends now
+    xs = positions(pose, plans, p)  # (K, S, 2)
+    gaps = predicted_gap(xs, points, velocities, p)  # (K,), inf unless a point moves
+    # with dodge_box, a candidate that leaves the state box scores as a pass that close (box_gap)
+    score = jnp.minimum(gaps, box_gap(xs, p)) if p.dodge_box else gaps
     # A turn in place keeps the centre; everything that moves it must pass the bound (the chosen one has).
     fine = (dodges[:, 0] <= 0.0) | jax.vmap(lambda c: clearance_bound(ranges, c[0], p) >= p.collision_dist)(dodges)
-    score = jnp.where(fine.at[0].set(True), gaps, -jnp.inf)  # (9,)
+    score = jnp.where(fine.at[0].set(True), score, -jnp.inf)  # (K,)
     best = jnp.argmax(score)  # ties keep the chosen action
-    dodge = (score[0] < p.collision_dist + p.dodge_margin) & (score[best] > score[0])
+    # only a body that moves triggers the dodge; the box only weighs where it goes
+    dodge = (gaps[0] < p.collision_dist + p.dodge_margin) & (score[best] > score[0])
     return jnp.where(dodge, dodges[best], candidates[k]), jnp.where(dodge, 3, k)

@@ -66,6 +66,10 @@ class FilterParams:
     # the oracle's velocities, or the scan tracker's (tracker.ray_velocities)
     dodge_rays: bool = struct.field(pytree_node=False, default=False)
     dodge_points: int = struct.field(pytree_node=False, default=8)  # with dodge_rays: the nearest moving returns scored
+    # score the candidates against the state box too (certify.box_gap): a dodge into a wall pins the robot there
+    dodge_box: bool = struct.field(pytree_node=False, default=False)
+    # more candidates: turn in place either way for each of these many steps, then full speed straight
+    dodge_turns: Tuple[int, ...] = struct.field(pytree_node=False, default=())
     # --- prediction: scan (tracker.py) ---
     track_steps: int = struct.field(pytree_node=False, default=5)  # k: approach speeds over the last k steps
     track_deadband: float = 0.1  # m/s: slower approaches are the scan's sampling noise, taken as still
@@ -110,6 +114,10 @@ def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParam
     req(p.dodge_margin >= 0, "dodge_margin", "must be non-negative")
     req(not p.dodge_rays or p.prediction in ("oracle", "scan"), "dodge_rays",
         "needs filter.prediction: oracle or scan (the velocities of the bodies under the returns)")
+    req(not p.dodge_box or p.prediction in ("oracle", "scan"), "dodge_box",
+        "needs filter.prediction: oracle or scan (there is no dodge without it)")
+    req(all(isinstance(m, int) and 1 <= m < p.dodge_steps for m in p.dodge_turns), "dodge_turns",
+        "each must be an integer in 1..dodge_steps - 1")
     req(p.dodge_points >= 1, "dodge_points", "must be at least 1")
     req(p.track_steps >= 1, "track_steps", "must be at least 1")
     req(p.track_deadband >= 0, "track_deadband", "must be non-negative")

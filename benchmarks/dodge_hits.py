@@ -1,0 +1,139 @@
+"""Why robots under the certified check's dodge are still hit: every hit of table more_obst's dynamic
+cases, classified from a per-step trace.
+
+    python benchmarks/dodge_hits.py RUN [--agent-seed 0] [--episodes 400] [--variants NAME ...] [--name NAME]
+
+For each variant of `dodge_ablation.VARIANTS` (certified), on the same trials as `python -m jaxform.evaluate
+RUN --protocol more_obstacles` (the same keys, the first --episodes of them), the dynamic cases are run
+again with a per-step trace, and each episode that ends with a robot hit by an obstacle gets the first
+class that fits:
+  wall          the robot's centre is within WALL_NEAR of the arena's wall; `by_dodge` counts those whose
+                last step towards the wall (within WALL_NEAR + 0.05 m of it) was a dodge (fallback 3);
+  bounce        the obstacle that hit it turned back off a wall within the last LOOK steps;
+  unseen        over the last LOOK steps its returns got a velocity (the dodge's input) on less than half
+                of the steps where the robot saw them;
+  caught        the rest: seen, dodged or not, and caught in the open.
+Writes benchmarks/results/dodge_hits.json (or NAME.json): per variant and case, the counts and each hit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from common import write_results  # noqa: E402
+from dodge_ablation import DYNAMIC_CASES, VARIANTS  # noqa: E402
+
+WALL_NEAR = 0.4  # m from the arena's wall: the bound holds a robot there (docs/safety.md)
+LOOK = 40  # steps before the hit that are looked at
+ON_BODY = 0.02  # m: a return this close to an obstacle's surface lies on it
+
+
+def traces(act, case, fp, seed: int, i: int):
+    """Per-episode, per-step traces of case i (the evaluation's keys), each (E, T, ...)."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxform import env
+    from jaxform.safety import tracker
+    from jaxform.safety.shield import filter_actions, init_track, point_velocities
+
+    p = case.params
+
+    def one(k):
+        k0, k1 = jax.random.split(k)
+        obs, s = env.reset(k0, p)
+
+        def body(c, kk):
+            obs, s, warm, track = c
+            a_rl = act(obs)
+            vel, track = point_velocities(fp, p, s, obs, track)
+            a, warm, finfo = filter_actions(fp, p, s.pose, obs, a_rl, warm, vel)
+            o = s.obstacles
+            gap = tracker.returns(obs, s.pose, p)[:, :, None, :] - o.dyn_pos[None, None]  # (N, R, M, 2)
+            on = (jnp.sqrt(jnp.sum(gap * gap, -1)) - o.dyn_r < ON_BODY) & o.dyn_mask  # (N, R, M)
+            rv = vel[:, 3:] if vel.shape[1] > 3 else jnp.zeros(on.shape[:2] + (2,))  # (N, R, 2) the dodge's velocities
+            given = on & (jnp.sum(rv * rv, -1) > 1e-4)[..., None]
+            obs, s2, _, term, trunc, info = env.step(kk, s, a, p, a_rl)
+            out = {"pose": s.pose, "fallback": finfo["fallback"], "dyn_pos": o.dyn_pos, "dyn_vel": o.dyn_vel,
+                   "dyn_r": o.dyn_r, "seen": jnp.sum(on, 1), "given": jnp.sum(given, 1),
+                   "hit": info["collision_obstacle"], "done": term | trunc}
+            return (obs, s2, warm, track), out
+
+        warm = jnp.zeros((p.n_robots, fp.horizon, 2))
+        return jax.lax.scan(body, (obs, s, warm, init_track(fp, p, s, obs)), jax.random.split(k1, case.steps))[1]
+
+    keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), i), case.episodes)
+    return jax.tree.map(np.asarray, jax.block_until_ready(jax.jit(jax.vmap(one))(keys)))
+
+
+def classify(tr: dict, arena_half: float) -> list:
+    """One record per episode that ends with an obstacle hit."""
+    out = []
+    done = tr["done"]
+    ends = np.where(done.any(1), done.argmax(1), done.shape[1] - 1)
+    for e, t in enumerate(ends):
+        if not tr["hit"][e, t].any():
+            continue
+        i = int(np.argmax(tr["hit"][e, t]))  # the robot hit
+        centre = np.linalg.norm(tr["pose"][e, t, i, None, :2] - tr["dyn_pos"][e, t], axis=-1) - tr["dyn_r"][e, t]
+        j = int(np.argmin(centre))  # by the obstacle nearest to it
+        lo = max(0, t - LOOK)
+        wall = arena_half - np.max(np.abs(tr["pose"][e, : t + 1, i, :2]), -1)  # (t + 1,)
+        closer = np.where((np.diff(wall) < -1e-3) & (wall[1:] < WALL_NEAR + 0.05))[0]
+        vel = tr["dyn_vel"][e, lo: t + 1, j]
+        seen = tr["seen"][e, lo: t + 1, i, j] > 0
+        given = tr["given"][e, lo: t + 1, i, j] > 0
+        rec = {"episode": e, "step": int(t), "robot": i, "obstacle": j, "wall_m": round(float(wall[-1]), 3),
+               "by_dodge": bool(len(closer) and tr["fallback"][e, closer[-1], i] == 3),
+               "bounce": bool(np.any(np.sign(vel) != np.sign(vel[:1]))),
+               "given_share": round(float(given.sum() / max(seen.sum(), 1)), 3),
+               "dodged": bool(np.any(tr["fallback"][e, lo: t + 1, i] == 3))}
+        rec["class"] = ("wall" if rec["wall_m"] < WALL_NEAR else "bounce" if rec["bounce"] else
+                        "unseen" if rec["given_share"] < 0.5 else "caught")
+        out.append(rec)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("run")
+    ap.add_argument("--agent-seed", type=int, default=0)
+    ap.add_argument("--episodes", type=int, default=400)
+    ap.add_argument("--seed", type=int, default=0, help="the evaluation seed (evaluate's --seed)")
+    ap.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=["rays_3s", "scan_rays_3s"])
+    ap.add_argument("--name", default="dodge_hits", help="results file: benchmarks/results/NAME.json")
+    args = ap.parse_args(argv)
+
+    from jaxform.evaluate import cases, policy_and_sections
+
+    t_all = time.perf_counter()
+    records = []
+    for name in args.variants:
+        act, sections, _ = policy_and_sections(args.run, overrides=VARIANTS[name], agent_seed=args.agent_seed)
+        fp = sections["filter"].replace(mode="certified")
+        every = cases("more_obstacles", sections["env"], args.episodes, sections["train"].eval_steps)
+        for i, case in enumerate(every):
+            if case.label not in DYNAMIC_CASES:
+                continue
+            t0 = time.perf_counter()
+            hits = classify(traces(act, case, fp, args.seed, i), case.params.arena_half)
+            counts = {c: sum(h["class"] == c for h in hits) for c in ("wall", "bounce", "unseen", "caught")}
+            counts["wall_by_dodge"] = sum(h["class"] == "wall" and h["by_dodge"] for h in hits)
+            records.append({"variant": name, "overrides": VARIANTS[name], "case": case.label, "episodes": case.episodes,
+                            "hits": len(hits), **counts, "wall_s": round(time.perf_counter() - t0, 1), "each": hits})
+            print(f"{name:24s} {case.label}: {len(hits)} hits in {case.episodes}: "
+                  + ", ".join(f"{k} {v}" for k, v in counts.items()), flush=True)
+    write_results(args.name, records, {"run": args.run, "agent_seed": args.agent_seed, "episodes": args.episodes,
+                                       "eval_seed": args.seed, "wall_near_m": WALL_NEAR, "look_steps": LOOK,
+                                       "wall_s": round(time.perf_counter() - t_all, 1)})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
