@@ -7,8 +7,8 @@ For each variant of `dodge_ablation.VARIANTS` (certified), on the same trials as
 RUN --protocol more_obstacles` (the same keys, the first --episodes of them), the dynamic cases are run
 again with a per-step trace, and each episode that ends with a robot hit by an obstacle gets the first
 class that fits:
-  wall          the robot's centre is within WALL_NEAR of the arena's wall; `by_dodge` counts those whose
-                last step towards the wall (within WALL_NEAR + 0.05 m of it) was a dodge (fallback 3);
+  wall          the robot's centre is within WALL_NEAR of the arena's wall; `by_dodge` counts those that a
+                dodge (fallback 3) moved towards the wall at least once within WALL_NEAR + 0.05 m of it;
   bounce        the obstacle that hit it turned back off a wall within the last LOOK steps;
   unseen        over the last LOOK steps its returns got a velocity (the dodge's input) on less than half
                 of the steps where the robot saw them;
@@ -90,7 +90,7 @@ def classify(tr: dict, arena_half: float) -> list:
         seen = tr["seen"][e, lo: t + 1, i, j] > 0
         given = tr["given"][e, lo: t + 1, i, j] > 0
         rec = {"episode": e, "step": int(t), "robot": i, "obstacle": j, "wall_m": round(float(wall[-1]), 3),
-               "by_dodge": bool(len(closer) and tr["fallback"][e, closer[-1], i] == 3),
+               "by_dodge": bool(np.any(tr["fallback"][e, closer, i] == 3)),
                "bounce": bool(np.any(np.sign(vel) != np.sign(vel[:1]))),
                "given_share": round(float(given.sum() / max(seen.sum(), 1)), 3),
                "dodged": bool(np.any(tr["fallback"][e, lo: t + 1, i] == 3))}

@@ -369,11 +369,11 @@ def test_dodge_hits_classes_by_hand():
           "given": np.ones((E, T, N, M), int), "hit": np.zeros((E, T, N), bool), "done": np.zeros((E, T), bool)}
     for e in range(1, E):  # episode 0 times out unhit; the others end at step 50 with robot 1 hit
         tr["done"][e, 50] = tr["hit"][e, 50, 1] = True
-    # 1 and 2: robot 1 drives east to 0.3 m from the wall, on its last step closer by a dodge in 1 only
+    # 1 and 2: robot 1 drives east to 0.3 m from the wall, one step of it within 0.45 m a dodge in 1 only
     for e in (1, 2):
         tr["pose"][e, :, 1, 0] = np.minimum(4.0 + 0.05 * np.arange(T), 4.7)
-    tr["fallback"][1, 12, 1] = 3  # the step from 4.60 to 4.65 m; 4.65 -> 4.70 is step 13
-    tr["fallback"][1, 13, 1] = 3
+    tr["fallback"][1, 12, 1] = 3  # the step from 4.60 to 4.65 m (0.35 m from the wall)
+    tr["fallback"][2, 9, 1] = 3  # the step from 4.45 to 4.50 m, 0.5 m from it: too far to count
     tr["dyn_vel"][3, 30:, 0, 0] = -0.2  # 3: the obstacle turned back off a wall 20 steps before
     tr["given"][4, 20:] = 0  # 4: the last 30 of its 40 steps seen, no velocity given
     recs = dodge_hits.classify(tr, arena_half=5.0)

@@ -17,10 +17,11 @@ So clearance(p') >= min_j |x - p'| - rho - corner_margin - other_speed dt.
 The dodge (with `filter.prediction` oracle or scan, beyond the paper): the bound keeps a robot that moves
 safe, but a robot held in place can still be driven into by a body that does not yield. Given the
 velocity of the body under the nearest obstacle point (or, with dodge_rays, under each return), each
-candidate action is held for dodge_steps (or, with dodge_turns, turns in place first and then drives) and scored by its smallest predicted distance to those points
-that move, at constant velocity. When the chosen action's score falls below collision_dist +
-dodge_margin, the certified candidate with the best score is sent instead. Every candidate sent is still
-certified (or a turn in place), so the guarantee holds.
+candidate action is held for dodge_steps (with dodge_turns, some turn in place first and then drive) and
+scored by its smallest predicted distance to those points that move, at constant velocity (with
+dodge_box, also by how far it leaves the state box). When the chosen action passes closer than
+collision_dist + dodge_margin to a moving point, the certified candidate with the best score is sent
+instead. Every candidate sent is still certified (or a turn in place), so the guarantee holds.
 """
 
 from __future__ import annotations
@@ -84,15 +85,16 @@ def dodge_plans(a: jax.Array, p: FilterParams) -> jax.Array:
     then full and half speed straight or turning either way, and turns in place either way, each held;
     then, for each m in dodge_turns, a turn in place either way for m steps and full speed straight after.
     A held action cannot turn a robot that faces the body away from it in time (a half turn takes
-    4.2 s at w_max), and a turn in place scores the same either way while it lasts; the turns then
-    go say which way to turn."""
+    4.2 s at w_max), and a held turn in place scores the same either way; turning first and driving
+    after says which way to turn."""
     v, w, steps = p.v_max, p.w_max, p.dodge_steps
     fixed = jnp.array([[v, 0.0], [v, w], [v, -w], [0.5 * v, w], [0.5 * v, -w], [0.0, w], [0.0, -w], [0.5 * v, 0.0]])
     held = jnp.concatenate([a[None], fixed.astype(a.dtype)], 0)  # (9, 2)
     plans = [jnp.broadcast_to(held[:, None], (9, steps, 2))]
     for m in p.dodge_turns:
         turning = (jnp.arange(steps) < m)[:, None]  # (S, 1)
-        plans += [jnp.where(turning, jnp.array([0.0, s * w]), jnp.array([v, 0.0]))[None].astype(a.dtype) for s in (1.0, -1.0)]
+        plans += [jnp.where(turning, jnp.array([0.0, s * w]), jnp.array([v, 0.0]))[None].astype(a.dtype)
+                  for s in (1.0, -1.0)]
     return jnp.concatenate(plans, 0)
 
 
