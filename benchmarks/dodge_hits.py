@@ -57,7 +57,8 @@ def traces(act, case, fp, seed: int, i: int):
             o = s.obstacles
             gap = tracker.returns(obs, s.pose, p)[:, :, None, :] - o.dyn_pos[None, None]  # (N, R, M, 2)
             on = (jnp.sqrt(jnp.sum(gap * gap, -1)) - o.dyn_r < ON_BODY) & o.dyn_mask  # (N, R, M)
-            rv = vel[:, 3:] if vel.shape[1] > 3 else jnp.zeros(on.shape[:2] + (2,))  # (N, R, 2) the dodge's velocities
+            # (N, R, 2) the dodge's velocities of the returns; none without dodge_rays (or any prediction)
+            rv = vel[:, 3:] if vel is not None and vel.shape[1] > 3 else jnp.zeros(on.shape[:2] + (2,))
             given = on & (jnp.sum(rv * rv, -1) > 1e-4)[..., None]
             obs, s2, _, term, trunc, info = env.step(kk, s, a, p, a_rl)
             out = {"pose": s.pose, "fallback": finfo["fallback"], "dyn_pos": o.dyn_pos, "dyn_vel": o.dyn_vel,
