@@ -35,41 +35,33 @@ ON_BODY = 0.02  # m: a return this close to an obstacle's surface lies on it
 
 
 def traces(act, case, fp, seed: int, i: int):
-    """Per-episode, per-step traces of case i (the evaluation's keys), each (E, T, ...)."""
+    """Per-episode, per-step traces of case i (the evaluation's keys and step), each (E, T, ...)."""
     import jax
     import jax.numpy as jnp
 
-    from jaxform import env
+    from jaxform.evaluate import closed_loop_step, episode_keys, episode_start
     from jaxform.safety import tracker
-    from jaxform.safety.shield import filter_actions, init_track, point_velocities
 
     p = case.params
+    step = closed_loop_step(act, p, fp)
+
+    def body(c, kk):
+        c, o = step(c, kk)
+        s, vel, obstacles = o["state"], o["vel"], o["state"].obstacles
+        gap = tracker.returns(o["obs"], s.pose, p)[:, :, None, :] - obstacles.dyn_pos[None, None]  # (N, R, M, 2)
+        on = (jnp.sqrt(jnp.sum(gap * gap, -1)) - obstacles.dyn_r < ON_BODY) & obstacles.dyn_mask  # (N, R, M)
+        # (N, R, 2) the dodge's velocities of the returns; none without dodge_rays (or any prediction)
+        rv = vel[:, 3:] if vel is not None and vel.shape[1] > 3 else jnp.zeros(on.shape[:2] + (2,))
+        given = on & (jnp.sum(rv * rv, -1) > 1e-4)[..., None]
+        return c, {"pose": s.pose, "fallback": o["finfo"]["fallback"], "dyn_pos": obstacles.dyn_pos,
+                   "dyn_vel": obstacles.dyn_vel, "dyn_r": obstacles.dyn_r, "seen": jnp.sum(on, 1),
+                   "given": jnp.sum(given, 1), "hit": o["info"]["collision_obstacle"], "done": o["done"]}
 
     def one(k):
-        k0, k1 = jax.random.split(k)
-        obs, s = env.reset(k0, p)
+        carry, k_steps = episode_start(k, p, fp)
+        return jax.lax.scan(body, carry, jax.random.split(k_steps, case.steps))[1]
 
-        def body(c, kk):
-            obs, s, warm, track = c
-            a_rl = act(obs)
-            vel, track = point_velocities(fp, p, s, obs, track)
-            a, warm, finfo = filter_actions(fp, p, s.pose, obs, a_rl, warm, vel)
-            o = s.obstacles
-            gap = tracker.returns(obs, s.pose, p)[:, :, None, :] - o.dyn_pos[None, None]  # (N, R, M, 2)
-            on = (jnp.sqrt(jnp.sum(gap * gap, -1)) - o.dyn_r < ON_BODY) & o.dyn_mask  # (N, R, M)
-            # (N, R, 2) the dodge's velocities of the returns; none without dodge_rays (or any prediction)
-            rv = vel[:, 3:] if vel is not None and vel.shape[1] > 3 else jnp.zeros(on.shape[:2] + (2,))
-            given = on & (jnp.sum(rv * rv, -1) > 1e-4)[..., None]
-            obs, s2, _, term, trunc, info = env.step(kk, s, a, p, a_rl)
-            out = {"pose": s.pose, "fallback": finfo["fallback"], "dyn_pos": o.dyn_pos, "dyn_vel": o.dyn_vel,
-                   "dyn_r": o.dyn_r, "seen": jnp.sum(on, 1), "given": jnp.sum(given, 1),
-                   "hit": info["collision_obstacle"], "done": term | trunc}
-            return (obs, s2, warm, track), out
-
-        warm = jnp.zeros((p.n_robots, fp.horizon, 2))
-        return jax.lax.scan(body, (obs, s, warm, init_track(fp, p, s, obs)), jax.random.split(k1, case.steps))[1]
-
-    keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), i), case.episodes)
+    keys = episode_keys(seed, i, case.episodes)
     return jax.tree.map(np.asarray, jax.block_until_ready(jax.jit(jax.vmap(one))(keys)))
 
 

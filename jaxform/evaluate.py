@@ -86,24 +86,59 @@ def cases(protocol: str, base: env.EnvParams, episodes: Optional[int] = None, st
     raise ValueError(f"--protocol: must be one of {PROTOCOLS}, got {protocol!r}")
 
 
-def run_episodes(key, act: Callable, p: env.EnvParams, fp, episodes: int, steps: int, path_tests: bool = False):
-    """Per-episode records (each (episodes,)) of `act` under filter `fp`, up to each episode's first end."""
+def episode_keys(seed: int, i: int, episodes: int) -> jax.Array:
+    """The episode keys (episodes,) of case i of a protocol: the evaluation seed folded with the case's
+    index, so case i's trials do not depend on the other cases, and the first n of its episodes are the
+    same whatever --episodes (>= n) is."""
+    return jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), i), episodes)
+
+
+def episode_params(p: env.EnvParams, path_tests: bool, i):
+    """Episode i's env params: in the S-path test it runs path i // 15 from start configuration i % 15."""
+    return p.replace(path_id=i // 15 % 8, start_id=i % 15) if path_tests else p
+
+
+def episode_start(key, p: env.EnvParams, fp):
+    """An episode's first closed-loop carry (obs, state, filter warm start, tracker) and its steps' key."""
+    k0, k1 = jax.random.split(key)
+    obs, s = env.reset(k0, p)
+    warm = jnp.zeros((p.n_robots, fp.horizon, 2))  # (N, H, 2)
+    return (obs, s, warm, init_track(fp, p, s, obs)), k1
+
+
+def closed_loop_step(act: Callable, p: env.EnvParams, fp) -> Callable:
+    """The one step every evaluation takes, (carry, key) -> (carry, out): the policy proposes, the
+    prediction (filter.prediction) gives the moving points' velocities, the safety filter corrects, the
+    env steps. `out` has the step's inputs (obs, state, vel) and what came of them."""
+    def step(c, key):
+        obs, s, warm, track = c
+        a_rl = act(obs)  # (N, 2)
+        vel, track = point_velocities(fp, p, s, obs, track)  # None unless filter.prediction is set
+        a, warm, finfo = filter_actions(fp, p, s.pose, obs, a_rl, warm, vel)
+        obs2, s2, reward, term, trunc, info = env.step(key, s, a, p, a_rl)
+        out = {"obs": obs, "state": s, "vel": vel, "finfo": finfo, "reward": reward, "term": term,
+               "done": term | trunc, "info": info, "next_state": s2}
+        return (obs2, s2, warm, track), out
+
+    return step
+
+
+def run_episodes(keys, act: Callable, p: env.EnvParams, fp, steps: int, path_tests: bool = False):
+    """Per-episode records (each (E,)) of `act` under filter `fp`, one episode per key of keys (E,), up to
+    each episode's first end."""
     def one(k, i):
-        pp = p.replace(path_id=i // 15 % 8, start_id=i % 15) if path_tests else p
-        k0, k1 = jax.random.split(k)
-        obs, s = env.reset(k0, pp)
+        pp = episode_params(p, path_tests, i)
+        carry, k_steps = episode_start(k, pp, fp)
+        step = closed_loop_step(act, pp, fp)
         rec = {"outcome": jnp.int32(0), "length": jnp.int32(0), "goals": jnp.int32(0), "target_timeouts": jnp.int32(0),
                "hit": jnp.int32(0), "stuck": False, "formation_error": 0.0, "interventions": 0.0, "min_clearance": jnp.inf, "return": 0.0}
 
         def body(c, kk):
-            obs, s, warm, track, active, rec = c
-            a_rl = act(obs)
-            vel, track = point_velocities(fp, pp, s, obs, track)  # None unless filter.prediction is set
-            a, warm, finfo = filter_actions(fp, pp, s.pose, obs, a_rl, warm, vel)
-            obs, s, reward, term, trunc, info = env.step(kk, s, a, pp, a_rl)
-            done = term | trunc
+            carry, active, rec = c
+            carry, o = step(carry, kk)
+            info, done = o["info"], o["done"]
             stuck_end = info["stuck"] & pp.stuck_ends
-            reached = info["goal_reached"] if pp.mode == "single" else term & ~info["collision"] & ~stuck_end
+            reached = info["goal_reached"] if pp.mode == "single" else o["term"] & ~info["collision"] & ~stuck_end
             this = jnp.select([info["collision"], reached, done], [COLLISION, SUCCESS, TIMEOUT], 0)
             end = active & done
             new = {"outcome": jnp.where(end, this, rec["outcome"]),
@@ -114,28 +149,24 @@ def run_episodes(key, act: Callable, p: env.EnvParams, fp, episodes: int, steps:
                    "target_timeouts": jnp.where(end, info["path_timeouts"], rec["target_timeouts"]),
                    "stuck": rec["stuck"] | (active & info["stuck"]),  # at some point, ended by it or not
                    "formation_error": rec["formation_error"] + active * info["formation_error"],
-                   "interventions": rec["interventions"] + active * jnp.mean(finfo["changed"]),
-                   "return": rec["return"] + active * jnp.mean(reward),
+                   "interventions": rec["interventions"] + active * jnp.mean(o["finfo"]["changed"]),
+                   "return": rec["return"] + active * jnp.mean(o["reward"]),
                    "min_clearance": jnp.where(active, jnp.minimum(rec["min_clearance"], jnp.min(info["min_clearance"])),
                                               rec["min_clearance"])}
-            return (obs, s, warm, track, active & ~done, new), None
+            return (carry, active & ~done, new), None
 
-        warm = jnp.zeros((pp.n_robots, fp.horizon, 2))
         # an ended episode's rows are not recorded, so neither warm nor track needs a reset
-        (_, s, _, _, _, rec), _ = jax.lax.scan(body, (obs, s, warm, init_track(fp, pp, s, obs), jnp.bool_(True), rec),
-                                               jax.random.split(k1, steps))
+        (_, _, rec), _ = jax.lax.scan(body, (carry, jnp.bool_(True), rec), jax.random.split(k_steps, steps))
         n = jnp.maximum(rec["length"], 1)
         return {**rec, "formation_error": rec["formation_error"] / n, "interventions": rec["interventions"] / n}
 
-    return jax.vmap(one)(jax.random.split(key, episodes), jnp.arange(episodes))
+    return jax.vmap(one)(keys, jnp.arange(keys.shape[0]))
 
 
 def case_records(act: Callable, case: Case, fp, seed: int, i: int) -> dict:
-    """The per-episode records of case i of a protocol, on its own trials: the key is the evaluation
-    seed folded with the case's index, so the first n of a case's episodes are the same whatever
-    --episodes (>= n) is."""
-    fn = jax.jit(lambda k: run_episodes(k, act, case.params, fp, case.episodes, case.steps, case.path_tests))
-    return jax.block_until_ready(fn(jax.random.fold_in(jax.random.PRNGKey(seed), i)))
+    """The per-episode records of case i of a protocol, on its own trials (`episode_keys`)."""
+    fn = jax.jit(lambda keys: run_episodes(keys, act, case.params, fp, case.steps, case.path_tests))
+    return jax.block_until_ready(fn(episode_keys(seed, i, case.episodes)))
 
 
 def summarise(case: Case, rec: dict) -> dict:
@@ -208,7 +239,7 @@ def render_episodes(out_dir: str, act: Callable, protocol: str, p, fp, k: int, s
 
     paths = []
     for i, case in enumerate(cases(protocol, p, episodes, steps)):
-        keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), i), case.episodes)
+        keys = episode_keys(seed, i, case.episodes)
         for e in range(min(k, case.episodes)):
             states, horizons, n = replay(keys[e], act, case, fp, e)
             name = f"{stem}_{case.label.replace(' ', '_')}_{e}.gif"
@@ -219,27 +250,16 @@ def render_episodes(out_dir: str, act: Callable, protocol: str, p, fp, k: int, s
 
 def replay(key, act, case: Case, fp, i: int):
     """One evaluation episode, unbatched, with its states (T+1, ...) and filter horizons; n = its length."""
-    pp = case.params.replace(path_id=i // 15 % 8, start_id=i % 15) if case.path_tests else case.params
+    pp = episode_params(case.params, case.path_tests, i)
 
     @jax.jit
     def go(key):
-        k0, k1 = jax.random.split(key)
-        obs, s = env.reset(k0, pp)
-
-        def body(c, kk):
-            obs, s, warm, track = c
-            a_rl = act(obs)
-            vel, track = point_velocities(fp, pp, s, obs, track)
-            a, warm, finfo = filter_actions(fp, pp, s.pose, obs, a_rl, warm, vel)
-            obs2, s2, _, term, trunc, _ = env.step(kk, s, a, pp, a_rl)
-            return (obs2, s2, warm, track), (s2, finfo["horizon"], term | trunc)
-
-        warm = jnp.zeros((pp.n_robots, fp.horizon, 2))
-        _, (states, horizons, dones) = jax.lax.scan(body, (obs, s, warm, init_track(fp, pp, s, obs)),
-                                                    jax.random.split(k1, case.steps))
-        states = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), s, states)
-        horizons = jnp.concatenate([horizons[:1], horizons])
-        return states, horizons, dones
+        carry, k_steps = episode_start(key, pp, fp)
+        _, o = jax.lax.scan(closed_loop_step(act, pp, fp), carry, jax.random.split(k_steps, case.steps))
+        s = carry[1]
+        states = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), s, o["next_state"])
+        horizons = o["finfo"]["horizon"]
+        return states, jnp.concatenate([horizons[:1], horizons]), o["done"]
 
     states, horizons, dones = go(key)
     dones = np.asarray(dones)

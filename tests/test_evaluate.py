@@ -48,8 +48,8 @@ def translate(p):
 
 
 def run(case, act, fp=OFF, key=0):
-    fn = jax.jit(lambda k: evaluate.run_episodes(k, act, case.params, fp, case.episodes, case.steps, case.path_tests))
-    rec = fn(jax.random.PRNGKey(key))
+    fn = jax.jit(lambda keys: evaluate.run_episodes(keys, act, case.params, fp, case.steps, case.path_tests))
+    rec = fn(jax.random.split(jax.random.PRNGKey(key), case.episodes))
     return rec, evaluate.summarise(case, rec)
 
 
