@@ -38,6 +38,9 @@ VARIANTS = {
     # and kept off the walls (filter.dodge_box), with turns in place before driving away (filter.dodge_turns)
     "rays_3s_box": RAYS + ["filter.dodge_steps=30", "filter.dodge_box=true"],
     "rays_3s_box_turns": RAYS + ["filter.dodge_steps=30", "filter.dodge_box=true", "filter.dodge_turns=[5,10,15,20]"],
+    "rays_3s_turns": RAYS + ["filter.dodge_steps=30", "filter.dodge_turns=[5,10,15,20]"],
+    "scan_rays_3s_turns": ["filter.prediction=scan", "filter.dodge_rays=true", "filter.dodge_steps=30",
+                           "filter.track_steps=10", "filter.dodge_turns=[5,10,15,20]"],
     "scan_rays_3s_box": ["filter.prediction=scan", "filter.dodge_rays=true", "filter.dodge_steps=30", "filter.track_steps=10",
                          "filter.dodge_box=true"],
     "scan_rays_3s_box_turns": ["filter.prediction=scan", "filter.dodge_rays=true", "filter.dodge_steps=30",
