@@ -53,7 +53,9 @@ def traces(act, case, fp, seed: int, i: int):
         # (N, R, 2) the dodge's velocities of the returns; none without dodge_rays (or any prediction)
         rv = vel[:, 3:] if vel is not None and vel.shape[1] > 3 else jnp.zeros(on.shape[:2] + (2,))
         given = on & (jnp.sum(rv * rv, -1) > 1e-4)[..., None]
-        return c, {"pose": s.pose, "fallback": o["finfo"]["fallback"], "dyn_pos": obstacles.dyn_pos,
+        miss = rv[:, :, None, :] - obstacles.dyn_vel[None, None]  # (N, R, M, 2) against the body's true velocity
+        err = jnp.sum(jnp.where(given, jnp.sqrt(jnp.sum(miss * miss, -1)), 0.0), 1)  # (N, M)
+        return c, {"vel_err": err, "pose": s.pose, "fallback": o["finfo"]["fallback"], "dyn_pos": obstacles.dyn_pos,
                    "dyn_vel": obstacles.dyn_vel, "dyn_r": obstacles.dyn_r, "seen": jnp.sum(on, 1),
                    "given": jnp.sum(given, 1), "hit": o["info"]["collision_obstacle"], "done": o["done"]}
 
@@ -86,6 +88,9 @@ def classify(tr: dict, arena_half: float) -> list:
                "by_dodge": bool(np.any(tr["fallback"][e, closer, i] == 3)),
                "bounce": bool(np.any(np.sign(vel) != np.sign(vel[:1]))),
                "given_share": round(float(given.sum() / max(seen.sum(), 1)), 3),
+               # the mean error of the velocities the dodge was given on this body's returns (m/s)
+               "vel_err_mps": round(float(tr["vel_err"][e, lo: t + 1, i, j].sum()
+                                          / max(tr["given"][e, lo: t + 1, i, j].sum(), 1)), 3),
                "dodged": bool(np.any(tr["fallback"][e, lo: t + 1, i] == 3))}
         rec["class"] = ("wall" if rec["wall_m"] < WALL_NEAR else "bounce" if rec["bounce"] else
                         "unseen" if rec["given_share"] < 0.5 else "caught")
@@ -118,6 +123,8 @@ def main(argv=None) -> int:
             hits = classify(traces(act, case, fp, args.seed, i), case.params.arena_half)
             counts = {c: sum(h["class"] == c for h in hits) for c in ("wall", "bounce", "unseen", "caught")}
             counts["wall_by_dodge"] = sum(h["class"] == "wall" and h["by_dodge"] for h in hits)
+            errs = [h["vel_err_mps"] for h in hits if h["given_share"] > 0]
+            counts["median_vel_err_mps"] = round(float(np.median(errs)), 3) if errs else None
             records.append({"variant": name, "overrides": VARIANTS[name], "case": case.label, "episodes": case.episodes,
                             "hits": len(hits), **counts, "wall_s": round(time.perf_counter() - t0, 1), "each": hits})
             print(f"{name:24s} {case.label}: {len(hits)} hits in {case.episodes}: "

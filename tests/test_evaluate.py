@@ -366,7 +366,8 @@ def test_dodge_hits_classes_by_hand():
     E, T, N, M = 5, 60, 3, 1
     tr = {"pose": np.zeros((E, T, N, 3)), "fallback": np.zeros((E, T, N), int), "dyn_pos": np.full((E, T, M, 2), 2.0),
           "dyn_vel": np.full((E, T, M, 2), 0.2), "dyn_r": np.full((E, T, M), 0.2), "seen": np.ones((E, T, N, M), int),
-          "given": np.ones((E, T, N, M), int), "hit": np.zeros((E, T, N), bool), "done": np.zeros((E, T), bool)}
+          "given": np.ones((E, T, N, M), int), "hit": np.zeros((E, T, N), bool), "done": np.zeros((E, T), bool),
+          "vel_err": np.full((E, T, N, M), 0.05)}  # per step, the summed error of the velocities given
     for e in range(1, E):  # episode 0 times out unhit; the others end at step 50 with robot 1 hit
         tr["done"][e, 50] = tr["hit"][e, 50, 1] = True
     # 1 and 2: robot 1 drives east to 0.3 m from the wall, one step of it within 0.45 m a dodge in 1 only
@@ -380,5 +381,26 @@ def test_dodge_hits_classes_by_hand():
     assert [(r["episode"], r["class"], r["by_dodge"]) for r in recs] == [
         (1, "wall", True), (2, "wall", False), (3, "bounce", False), (4, "unseen", False)]
     assert recs[0]["wall_m"] == pytest.approx(0.3) and recs[0]["robot"] == 1
+    assert recs[2]["vel_err_mps"] == pytest.approx(0.05)
+    tr["vel_err"][1, 30:, 1] = 0.25  # window steps 10..50: 20 at 0.05, 21 at 0.25
+    assert dodge_hits.classify(tr, arena_half=5.0)[0]["vel_err_mps"] == pytest.approx((20 * 0.05 + 21 * 0.25) / 41, abs=1e-3)
     tr["given"][4, 20:] = 1
     assert dodge_hits.classify(tr, arena_half=5.0)[3]["class"] == "caught"
+
+
+def test_dodge_hits_traces_give_the_oracle_its_true_velocities():
+    """dodge_hits.traces: the velocities the dodge is given on a moving body's returns are compared with
+    the body's own; with the oracle's (filter.prediction=oracle) they are the body's, error 0."""
+    import os
+    import sys
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
+    import dodge_hits
+    from dodge_ablation import VARIANTS
+
+    act, sections, _ = evaluate.policy_and_sections("heuristic", overrides=VARIANTS["rays_3s"])
+    fp = sections["filter"].replace(mode="certified", iterations=3)
+    case = [c for c in evaluate.cases("more_obstacles", sections["env"], 2, 40) if c.label == "4 dynamic"][0]
+    tr = dodge_hits.traces(act, case, fp, 0, 6)
+    assert tr["given"].sum() > 10  # the robots saw moving bodies and the dodge got their velocities
+    assert tr["vel_err"].sum() / tr["given"].sum() < 1e-4
