@@ -1,7 +1,8 @@
 """filter.prediction oracle and scan against the paper's fixed points: closed-loop hits and the filter's cost.
 
     python benchmarks/dodge.py [--part closed_loop cost tracker tracker_rays] [--envs 128] [--steps 300] [--batch 1024]
-                               [--predictions NAME ...] [--suffix S]
+                               [--predictions NAME ...] [--robots 3 5 8] [--proposals still random adversarial]
+                               [--suffix S]
 
 Writes benchmarks/results/dodge_closed_loop.json, dodge_cost.json, dodge_tracker.json and dodge_tracker_rays.json
 (dodge_PART_S.json with --suffix S). --predictions: the columns of closed_loop and cost (PREDICTIONS; the
@@ -47,7 +48,14 @@ PREDICTIONS = {"none": {}, "oracle": dict(prediction="oracle"), "scan": dict(pre
 # and kept off the walls, with turns in place before driving away (filter.dodge_box, filter.dodge_turns)
 WALLS = dict(dodge_box=True, dodge_turns=(5, 10, 15, 20))
 PREDICTIONS.update({"oracle_rays_box_turns": {**PREDICTIONS["oracle_rays"], **WALLS},
-                    "scan_rays_box_turns": {**PREDICTIONS["scan_rays"], **WALLS}})
+                    "scan_rays_box_turns": {**PREDICTIONS["scan_rays"], **WALLS},
+                    # each flag alone, and turns of every length up to 2 s (1..20 steps)
+                    "oracle_rays_box": {**PREDICTIONS["oracle_rays"], "dodge_box": True},
+                    "oracle_rays_turns": {**PREDICTIONS["oracle_rays"], "dodge_turns": WALLS["dodge_turns"]},
+                    "oracle_rays_box_turns_all": {**PREDICTIONS["oracle_rays"], "dodge_box": True,
+                                                  "dodge_turns": tuple(range(1, 21))},
+                    "scan_rays_box_turns_all": {**PREDICTIONS["scan_rays"], "dodge_box": True,
+                                                "dodge_turns": tuple(range(1, 21))}})
 DEFAULT_PREDICTIONS = ("none", "oracle", "scan", "oracle_rays", "scan_rays")
 
 
@@ -61,10 +69,10 @@ def closed_loop(args):
 
     records = []
     go = jax.jit(run, static_argnums=(1, 2, 3, 4, 5))
-    for n in (3, 5, 8):
+    for n in args.robots:
         # stuck_ends off: a waiting robot is not taken out of the world before something reaches it
         p = env.check_env_params(env.EnvParams(n_robots=n, max_steps=args.steps, stuck_ends=False, **DYNAMIC))
-        for kind in ("still", "random", "adversarial"):
+        for kind in args.proposals:
             row = {"robots": n, "proposals": kind}
             for pred in args.predictions:
                 out = go(jax.random.PRNGKey(n), p, FilterParams(mode="certified", **PREDICTIONS[pred]), kind, args.envs, args.steps)
@@ -207,6 +215,9 @@ def main():
     ap.add_argument("--timed-steps", type=int, default=20)
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--predictions", nargs="+", choices=list(PREDICTIONS), default=list(DEFAULT_PREDICTIONS))
+    ap.add_argument("--robots", nargs="+", type=int, default=[3, 5, 8], help="closed_loop: the robot counts N")
+    ap.add_argument("--proposals", nargs="+", choices=["still", "random", "adversarial"],
+                    default=["still", "random", "adversarial"], help="closed_loop: the proposals")
     ap.add_argument("--suffix", default="", help="results file: dodge_PART_SUFFIX.json")
     args = ap.parse_args()
     for part, fn in (("closed_loop", closed_loop), ("cost", step_cost), ("tracker", tracker), ("tracker_rays", tracker_rays)):
