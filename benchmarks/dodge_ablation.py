@@ -45,6 +45,12 @@ VARIANTS = {
                          "filter.dodge_box=true"],
     "scan_rays_3s_box_turns": ["filter.prediction=scan", "filter.dodge_rays=true", "filter.dodge_steps=30",
                                "filter.track_steps=10", "filter.dodge_box=true", "filter.dodge_turns=[5,10,15,20]"],
+    # turns of every length 1..20 steps, closed under the receding horizon's shift (docs/safety.md)
+    "rays_3s_box_turns_all": RAYS + ["filter.dodge_steps=30", "filter.dodge_box=true",
+                                     "filter.dodge_turns=[" + ",".join(map(str, range(1, 21))) + "]"],
+    "scan_rays_3s_box_turns_all": ["filter.prediction=scan", "filter.dodge_rays=true", "filter.dodge_steps=30",
+                                   "filter.track_steps=10", "filter.dodge_box=true",
+                                   "filter.dodge_turns=[" + ",".join(map(str, range(1, 21))) + "]"],
 }
 DYNAMIC_CASES = ("3 dynamic", "4 dynamic")
 
