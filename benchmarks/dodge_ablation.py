@@ -45,6 +45,13 @@ VARIANTS = {
                          "filter.dodge_box=true"],
     "scan_rays_3s_box_turns": ["filter.prediction=scan", "filter.dodge_rays=true", "filter.dodge_steps=30",
                                "filter.track_steps=10", "filter.dodge_box=true", "filter.dodge_turns=[5,10,15,20]"],
+    # a dodge that starts earlier: a predicted pass within 0.15 + 0.2 or 0.3 m (default 0.1)
+    "scan_rays_3s_box_turns_m20": ["filter.prediction=scan", "filter.dodge_rays=true", "filter.dodge_steps=30",
+                                   "filter.track_steps=10", "filter.dodge_box=true", "filter.dodge_turns=[5,10,15,20]",
+                                   "filter.dodge_margin=0.2"],
+    "scan_rays_3s_box_turns_m30": ["filter.prediction=scan", "filter.dodge_rays=true", "filter.dodge_steps=30",
+                                   "filter.track_steps=10", "filter.dodge_box=true", "filter.dodge_turns=[5,10,15,20]",
+                                   "filter.dodge_margin=0.3"],
     # turns of every length 1..20 steps, closed under the receding horizon's shift (docs/safety.md)
     "rays_3s_box_turns_all": RAYS + ["filter.dodge_steps=30", "filter.dodge_box=true",
                                      "filter.dodge_turns=[" + ",".join(map(str, range(1, 21))) + "]"],
