@@ -22,6 +22,11 @@ from common import parse_seeds, write_results  # noqa: E402
 
 ORACLE = ["filter.prediction=oracle"]
 RAYS = ORACLE + ["filter.dodge_rays=true"]
+RAYS_3S = RAYS + ["filter.dodge_steps=30"]
+SCAN_RAYS_3S = ["filter.prediction=scan", "filter.dodge_rays=true", "filter.dodge_steps=30", "filter.track_steps=10"]
+BOX = ["filter.dodge_box=true"]  # kept off the walls
+TURNS = ["filter.dodge_turns=[5,10,15,20]"]  # turns in place before driving away
+TURNS_ALL = ["filter.dodge_turns=[" + ",".join(map(str, range(1, 21))) + "]"]  # every length 1..20 steps
 VARIANTS = {
     "none": [],  # the check alone: passive safety
     "oracle": ORACLE,  # the dodge on the nearest obstacle point, held 1 s
@@ -30,34 +35,24 @@ VARIANTS = {
     "scan_3s": ["filter.prediction=scan", "filter.dodge_steps=30"],
     "rays": RAYS,  # every moving return (its 8 nearest), held 1 s
     "rays_2s": RAYS + ["filter.dodge_steps=20"],
-    "rays_3s": RAYS + ["filter.dodge_steps=30"],
-    "rays_3s_all_points": RAYS + ["filter.dodge_steps=30", "filter.dodge_points=40"],
+    "rays_3s": RAYS_3S,
+    "rays_3s_all_points": RAYS_3S + ["filter.dodge_points=40"],
     # every return from the robot's own scans (tracker.ray_velocities), over k = 5 or 10 steps
-    "scan_rays_3s_k5": ["filter.prediction=scan", "filter.dodge_rays=true", "filter.dodge_steps=30"],
-    "scan_rays_3s": ["filter.prediction=scan", "filter.dodge_rays=true", "filter.dodge_steps=30", "filter.track_steps=10"],
+    "scan_rays_3s_k5": SCAN_RAYS_3S[:3],
+    "scan_rays_3s": SCAN_RAYS_3S,
     # and kept off the walls (filter.dodge_box), with turns in place before driving away (filter.dodge_turns)
-    "rays_3s_box": RAYS + ["filter.dodge_steps=30", "filter.dodge_box=true"],
-    "rays_3s_box_turns": RAYS + ["filter.dodge_steps=30", "filter.dodge_box=true", "filter.dodge_turns=[5,10,15,20]"],
-    "rays_3s_turns": RAYS + ["filter.dodge_steps=30", "filter.dodge_turns=[5,10,15,20]"],
-    "scan_rays_3s_turns": ["filter.prediction=scan", "filter.dodge_rays=true", "filter.dodge_steps=30",
-                           "filter.track_steps=10", "filter.dodge_turns=[5,10,15,20]"],
-    "scan_rays_3s_box": ["filter.prediction=scan", "filter.dodge_rays=true", "filter.dodge_steps=30", "filter.track_steps=10",
-                         "filter.dodge_box=true"],
-    "scan_rays_3s_box_turns": ["filter.prediction=scan", "filter.dodge_rays=true", "filter.dodge_steps=30",
-                               "filter.track_steps=10", "filter.dodge_box=true", "filter.dodge_turns=[5,10,15,20]"],
+    "rays_3s_box": RAYS_3S + BOX,
+    "rays_3s_box_turns": RAYS_3S + BOX + TURNS,
+    "rays_3s_turns": RAYS_3S + TURNS,
+    "scan_rays_3s_turns": SCAN_RAYS_3S + TURNS,
+    "scan_rays_3s_box": SCAN_RAYS_3S + BOX,
+    "scan_rays_3s_box_turns": SCAN_RAYS_3S + BOX + TURNS,
     # a dodge that starts earlier: a predicted pass within 0.15 + 0.2 or 0.3 m (default 0.1)
-    "scan_rays_3s_box_turns_m20": ["filter.prediction=scan", "filter.dodge_rays=true", "filter.dodge_steps=30",
-                                   "filter.track_steps=10", "filter.dodge_box=true", "filter.dodge_turns=[5,10,15,20]",
-                                   "filter.dodge_margin=0.2"],
-    "scan_rays_3s_box_turns_m30": ["filter.prediction=scan", "filter.dodge_rays=true", "filter.dodge_steps=30",
-                                   "filter.track_steps=10", "filter.dodge_box=true", "filter.dodge_turns=[5,10,15,20]",
-                                   "filter.dodge_margin=0.3"],
-    # turns of every length 1..20 steps, closed under the receding horizon's shift (docs/safety.md)
-    "rays_3s_box_turns_all": RAYS + ["filter.dodge_steps=30", "filter.dodge_box=true",
-                                     "filter.dodge_turns=[" + ",".join(map(str, range(1, 21))) + "]"],
-    "scan_rays_3s_box_turns_all": ["filter.prediction=scan", "filter.dodge_rays=true", "filter.dodge_steps=30",
-                                   "filter.track_steps=10", "filter.dodge_box=true",
-                                   "filter.dodge_turns=[" + ",".join(map(str, range(1, 21))) + "]"],
+    "scan_rays_3s_box_turns_m20": SCAN_RAYS_3S + BOX + TURNS + ["filter.dodge_margin=0.2"],
+    "scan_rays_3s_box_turns_m30": SCAN_RAYS_3S + BOX + TURNS + ["filter.dodge_margin=0.3"],
+    # turns of every length, closed under the receding horizon's shift (docs/safety.md)
+    "rays_3s_box_turns_all": RAYS_3S + BOX + TURNS_ALL,
+    "scan_rays_3s_box_turns_all": SCAN_RAYS_3S + BOX + TURNS_ALL,
 }
 DYNAMIC_CASES = ("3 dynamic", "4 dynamic")
 
