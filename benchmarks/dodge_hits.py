@@ -13,6 +13,8 @@ class that fits:
   unseen        over the last LOOK steps its returns got a velocity (the dodge's input) on less than half
                 of the steps where the robot saw them;
   caught        the rest: seen, dodged or not, and caught in the open.
+Each hit also has vel_err_mps: over its last LOOK steps, the mean error of the velocities the dodge was
+given on the hitting body's returns, against the body's own (0 with the oracle's).
 Writes benchmarks/results/dodge_hits.json (or NAME.json): per variant and case, the counts and each hit.
 """
 
