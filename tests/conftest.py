@@ -1,5 +1,7 @@
+import importlib
 import os
 import shutil
+import sys
 
 # Compiling was ~95% of this suite's time on a 2-core CPU: its programs compile for seconds and run for
 # milliseconds. XLA's quick settings (LLVM unoptimised, the classic CPU emitters) compile configs/smoke.yaml's
@@ -34,6 +36,15 @@ def pytest_configure(config):
         shutil.rmtree(cache, ignore_errors=True)
     jax.config.update("jax_compilation_cache_dir", str(cache))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+@pytest.fixture
+def bench_module():
+    """Imports a script of benchmarks/ by name; the scripts import each other as top-level modules."""
+    path = os.path.join(os.path.dirname(__file__), "..", "benchmarks")
+    if path not in sys.path:
+        sys.path.insert(0, path)
+    return importlib.import_module
 
 
 def make_state(p: env.EnvParams, pose, target=(3.0, 3.0), circles=(), segments=(), dynamic=(), d_ref=1.0,

@@ -281,16 +281,12 @@ def test_report_on_a_fake_run_directory(tmp_path):
     assert report.main(["--root", str(tmp_path / "missing")]) == 2
 
 
-def test_eval_summary_on_a_fake_run_directory(tmp_path, capsys):
+def test_eval_summary_on_a_fake_run_directory(tmp_path, capsys, bench_module):
     """benchmarks/eval_summary.py: the sims cells and the stuck share of each run, "not run" where an
     evaluation is missing, and the records written with the machine and the command."""
-    import os
-    import sys
-
     from jaxform import train
 
-    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
-    import eval_summary
+    eval_summary = bench_module("eval_summary")
 
     row = _four_scored_episodes()
     run = tmp_path / "ft_stage2"
@@ -329,14 +325,10 @@ def test_eval_summary_on_a_fake_run_directory(tmp_path, capsys):
     assert doc["records"][0]["rows"]["goal_obstacles"] is None
 
 
-def test_case_summary_over_seeds_by_hand(tmp_path, capsys):
+def test_case_summary_over_seeds_by_hand(tmp_path, capsys, bench_module):
     """benchmarks/case_summary.py: each case's mean ± population sd over the seeds' evaluation files (with an
     override's file name), and a clear error for a seed that was not evaluated."""
-    import os
-    import sys
-
-    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
-    import case_summary
+    case_summary = bench_module("case_summary")
 
     run = tmp_path / "r"
     (run / "eval").mkdir(parents=True)
@@ -354,14 +346,10 @@ def test_case_summary_over_seeds_by_hand(tmp_path, capsys):
         case_summary.main(args + ["--agent-seeds", "0,2"])
 
 
-def test_dodge_hits_classes_by_hand():
+def test_dodge_hits_classes_by_hand(bench_module):
     """benchmarks/dodge_hits.py: each episode that ends with an obstacle hit gets its class from the trace
     (at the wall, driven there by a dodge or not; after a bounce; unseen; caught), and the others none."""
-    import os
-    import sys
-
-    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
-    import dodge_hits
+    dodge_hits = bench_module("dodge_hits")
 
     E, T, N, M = 5, 60, 3, 1
     tr = {"pose": np.zeros((E, T, N, 3)), "fallback": np.zeros((E, T, N), int), "dyn_pos": np.full((E, T, M, 2), 2.0),
@@ -388,19 +376,16 @@ def test_dodge_hits_classes_by_hand():
     assert dodge_hits.classify(tr, arena_half=5.0)[3]["class"] == "caught"
 
 
-def test_dodge_hits_traces_give_the_oracle_its_true_velocities():
+def test_dodge_hits_traces_give_the_oracle_its_true_velocities(bench_module):
     """dodge_hits.traces: the velocities the dodge is given on a moving body's returns are compared with
     the body's own; with the oracle's (filter.prediction=oracle) they are the body's, error 0."""
-    import os
-    import sys
+    dodge_hits = bench_module("dodge_hits")
+    variants = bench_module("dodge_ablation").VARIANTS
 
-    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
-    import dodge_hits
-    from dodge_ablation import VARIANTS
-
-    act, sections, _ = evaluate.policy_and_sections("heuristic", overrides=VARIANTS["rays_3s"])
+    act, sections, _ = evaluate.policy_and_sections("heuristic", overrides=variants["rays_3s"])
     fp = sections["filter"].replace(mode="certified", iterations=3)
-    case = [c for c in evaluate.cases("more_obstacles", sections["env"], 2, 40) if c.label == "4 dynamic"][0]
-    tr = dodge_hits.traces(act, case, fp, 0, 6)
+    i, case = next((i, c) for i, c in enumerate(evaluate.cases("more_obstacles", sections["env"], 2, 40))
+                   if c.label == "4 dynamic")
+    tr = dodge_hits.traces(act, case, fp, 0, i)
     assert tr["given"].sum() > 10  # the robots saw moving bodies and the dodge got their velocities
     assert tr["vel_err"].sum() / tr["given"].sum() < 1e-4

@@ -282,13 +282,10 @@ def test_plot_draws_mean_and_std_over_seeds(tmp_path):
     assert os.path.getsize(out) > 1000
 
 
-def test_seed_summary_on_fake_metrics(tmp_path):
+def test_seed_summary_on_fake_metrics(tmp_path, bench_module):
     """benchmarks/seed_summary.py: each seed's collisions in all, per half and in the first row, its
     tail formation error and the episodes until the smoothed error is below 1.0 m, computed by hand."""
-    import sys
-
-    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
-    import seed_summary
+    seed_summary = bench_module("seed_summary")
 
     run = tmp_path / "fake_stage1"
     run.mkdir()
