@@ -47,15 +47,15 @@ PREDICTIONS = {"none": {}, "oracle": dict(prediction="oracle"), "scan": dict(pre
                "scan_rays": dict(prediction="scan", dodge_rays=True, dodge_steps=30, track_steps=10)}
 # and kept off the walls, with turns in place before driving away (filter.dodge_box, filter.dodge_turns)
 WALLS = dict(dodge_box=True, dodge_turns=(5, 10, 15, 20))
+TURNS_ALL = tuple(range(1, 21))  # turns of every length up to 2 s
 PREDICTIONS.update({"oracle_rays_box_turns": {**PREDICTIONS["oracle_rays"], **WALLS},
                     "scan_rays_box_turns": {**PREDICTIONS["scan_rays"], **WALLS},
-                    # each flag alone, and turns of every length up to 2 s (1..20 steps)
+                    # each flag alone, and turns of every length
                     "oracle_rays_box": {**PREDICTIONS["oracle_rays"], "dodge_box": True},
                     "oracle_rays_turns": {**PREDICTIONS["oracle_rays"], "dodge_turns": WALLS["dodge_turns"]},
-                    "oracle_rays_box_turns_all": {**PREDICTIONS["oracle_rays"], "dodge_box": True,
-                                                  "dodge_turns": tuple(range(1, 21))},
-                    "scan_rays_box_turns_all": {**PREDICTIONS["scan_rays"], "dodge_box": True,
-                                                "dodge_turns": tuple(range(1, 21))}})
+                    "oracle_rays_box_turns_all": {**PREDICTIONS["oracle_rays"], **WALLS, "dodge_turns": TURNS_ALL},
+                    "scan_rays_box_turns_all": {**PREDICTIONS["scan_rays"], **WALLS, "dodge_turns": TURNS_ALL}})
+PROPOSALS = ("still", "random", "adversarial")  # closed_loop's (jaxform.safety.closed_loop.proposals)
 DEFAULT_PREDICTIONS = ("none", "oracle", "scan", "oracle_rays", "scan_rays")
 
 
@@ -216,8 +216,7 @@ def main():
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--predictions", nargs="+", choices=list(PREDICTIONS), default=list(DEFAULT_PREDICTIONS))
     ap.add_argument("--robots", nargs="+", type=int, default=[3, 5, 8], help="closed_loop: the robot counts N")
-    ap.add_argument("--proposals", nargs="+", choices=["still", "random", "adversarial"],
-                    default=["still", "random", "adversarial"], help="closed_loop: the proposals")
+    ap.add_argument("--proposals", nargs="+", choices=PROPOSALS, default=list(PROPOSALS), help="closed_loop: the proposals")
     ap.add_argument("--suffix", default="", help="results file: dodge_PART_SUFFIX.json")
     args = ap.parse_args()
     for part, fn in (("closed_loop", closed_loop), ("cost", step_cost), ("tracker", tracker), ("tracker_rays", tracker_rays)):
