@@ -54,7 +54,10 @@ PREDICTIONS.update({"oracle_rays_box_turns": {**PREDICTIONS["oracle_rays"], **WA
                     "oracle_rays_box": {**PREDICTIONS["oracle_rays"], "dodge_box": True},
                     "oracle_rays_turns": {**PREDICTIONS["oracle_rays"], "dodge_turns": WALLS["dodge_turns"]},
                     "oracle_rays_box_turns_all": {**PREDICTIONS["oracle_rays"], **WALLS, "dodge_turns": TURNS_ALL},
-                    "scan_rays_box_turns_all": {**PREDICTIONS["scan_rays"], **WALLS, "dodge_turns": TURNS_ALL}})
+                    "scan_rays_box_turns_all": {**PREDICTIONS["scan_rays"], **WALLS, "dodge_turns": TURNS_ALL},
+                    # and the moving points predicted turning back off the arena's walls (filter.dodge_bounce)
+                    "oracle_rays_box_turns_bounce": {**PREDICTIONS["oracle_rays"], **WALLS, "dodge_bounce": True},
+                    "scan_rays_box_turns_bounce": {**PREDICTIONS["scan_rays"], **WALLS, "dodge_bounce": True}})
 PROPOSALS = ("still", "random", "adversarial")  # closed_loop's (jaxform.safety.closed_loop.proposals)
 DEFAULT_PREDICTIONS = ("none", "oracle", "scan", "oracle_rays", "scan_rays")
 

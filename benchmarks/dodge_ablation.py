@@ -27,6 +27,7 @@ SCAN_RAYS_3S = ["filter.prediction=scan", "filter.dodge_rays=true", "filter.dodg
 BOX = ["filter.dodge_box=true"]  # kept off the walls
 TURNS = ["filter.dodge_turns=[5,10,15,20]"]  # turns in place before driving away
 TURNS_ALL = ["filter.dodge_turns=[" + ",".join(map(str, range(1, 21))) + "]"]  # every length 1..20 steps
+BOUNCE = ["filter.dodge_bounce=true"]  # the moving points predicted turning back off the arena's walls
 VARIANTS = {
     "none": [],  # the check alone: passive safety
     "oracle": ORACLE,  # the dodge on the nearest obstacle point, held 1 s
@@ -53,6 +54,9 @@ VARIANTS = {
     # turns of every length, closed under the receding horizon's shift (docs/safety.md)
     "rays_3s_box_turns_all": RAYS_3S + BOX + TURNS_ALL,
     "scan_rays_3s_box_turns_all": SCAN_RAYS_3S + BOX + TURNS_ALL,
+    # and the bodies predicted turning back off the arena's walls, as the dynamic obstacles do (filter.dodge_bounce)
+    "rays_3s_box_turns_bounce": RAYS_3S + BOX + TURNS + BOUNCE,
+    "scan_rays_3s_box_turns_bounce": SCAN_RAYS_3S + BOX + TURNS + BOUNCE,
 }
 DYNAMIC_CASES = ("3 dynamic", "4 dynamic")
 

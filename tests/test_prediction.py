@@ -242,7 +242,8 @@ def test_the_dodge_keeps_the_guarantee_and_cuts_the_hits():
     """Robots that stand still among 4 dynamic obstacles (the proposal the check cannot save): with
     the dodge, on the oracle's velocities or on the robots' own scans (prediction scan), kept off the
     walls and turning before driving away or not, still no collision while moving and none with walls or
-    robots, and far fewer robots driven into than without it, on the same episodes."""
+    robots, and far fewer robots driven into than without it, on the same episodes; also predicting
+    the bodies turning back off the walls (dodge_bounce)."""
     p = env.EnvParams(n_robots=3, n_dynamic_min=4, n_dynamic_max=4, dynamic_speed_max=0.3, max_steps=200,
                       stuck_ends=False)
     go = jax.jit(run, static_argnums=(1, 2, 3, 4, 5))
@@ -254,7 +255,9 @@ def test_the_dodge_keeps_the_guarantee_and_cuts_the_hits():
                             ("scan", FilterParams(mode="certified", prediction="scan")),
                             ("scan_rays", FilterParams(mode="certified", prediction="scan", **rays)),
                             ("scan_rays_walls", FilterParams(mode="certified", prediction="scan", dodge_box=True,
-                                                             dodge_turns=(5, 10, 15, 20), **rays)))}
+                                                             dodge_turns=(5, 10, 15, 20), **rays)),
+                            ("scan_rays_walls_bounce", FilterParams(mode="certified", prediction="scan", dodge_box=True,
+                                                                    dodge_turns=(5, 10, 15, 20), dodge_bounce=True, **rays)))}
     for name, o in out.items():
         assert not np.any(o["hit_while_moving"]), name
         assert not np.any(o["wall"] | o["robot"]), name
@@ -308,3 +311,75 @@ def test_the_dodge_leaves_static_points_to_the_bound():
     np.testing.assert_array_equal(np.asarray(plain[0]), np.asarray(still[0]))
     moving = jax.jit(jax.vmap(lambda a, r, t: certify(a, r, fp, t)))(a, ranges, (pose, point[:, None], jnp.tile(jnp.array([-0.3, 0.0]), (64, 1, 1))))
     assert np.any(np.asarray(moving[1]) == 3)  # and the same returns coming closer make some robots dodge
+
+
+def test_bounce_by_hand_and_against_the_simulator():
+    """certify.bounce folds straight motion into the arena as an elastic turn back off its walls: by hand,
+    and against the environment's own dynamic obstacles (scenarios.move_dynamic, which clips at the
+    wall and so loses at most one step's overshoot per turn)."""
+    from jaxform.env.scenarios import move_dynamic
+    from jaxform.safety.certify import bounce
+
+    # 4.9 is 0.3 past 4.6: back to 4.3; -5.3 is 0.7 past -4.6: -3.9; 9.5 is 4.6 out and 4.9 back: -0.3
+    np.testing.assert_allclose(np.asarray(bounce(jnp.array([4.9, -5.3, 9.5, 0.5]), 4.6)), [4.3, -3.9, -0.3, 0.5], atol=1e-5)
+    p = env.EnvParams(n_dynamic_max=8)
+    _, s = jax.jit(env.reset, static_argnums=1)(jax.random.PRNGKey(4), p)
+    key = jax.random.split(jax.random.PRNGKey(5), 2)
+    o = s.obstacles.replace(dyn_pos=jax.random.uniform(key[0], (8, 2), minval=-4.5, maxval=4.5),
+                            dyn_vel=jax.random.uniform(key[1], (8, 2), minval=0.2, maxval=0.3)
+                            * jnp.sign(jax.random.normal(key[0], (8, 2))))
+    start, v0, lim = np.asarray(o.dyn_pos), np.asarray(o.dyn_vel), p.arena_half - np.asarray(o.dyn_r)[:, None]
+    err_straight, err_bounce = 0.0, 0.0
+    for t in range(1, 201):  # 20 s, 4-6 m along each axis: most of them reach a wall, none twice
+        o = move_dynamic(o, p)
+        straight = start + t * p.dt * v0  # (8, 2) as the dodge predicts without the flag
+        err_straight = max(err_straight, np.abs(straight - np.asarray(o.dyn_pos)).max())
+        err_bounce = max(err_bounce, np.abs(np.asarray(bounce(jnp.asarray(straight), jnp.asarray(lim))) - np.asarray(o.dyn_pos)).max())
+    turned = np.sum(np.abs(start + 20.0 * v0) > lim)
+    assert turned >= 8 and err_straight > 0.3, (turned, err_straight)  # they did turn back
+    assert err_bounce <= 0.3 * p.dt + 1e-5, err_bounce
+
+
+def test_the_dodge_sees_a_body_turn_back_off_the_wall():
+    """A robot that stands 0.8 m from the east wall, and a moving point that heads for the wall past it:
+    straight on, its closest pass over the 3 s is 0.495 m (at 1.2 s, a step before the 1.25 s of the
+    line's closest point: by hand), so the dodge waits; turning
+    back off the wall (dodge_bounce, 0.4 m inside it) the point comes back to 0.1 m at 3 s, and it
+    dodges."""
+    from jaxform.safety.certify import certify, positions, predicted_gap
+
+    fp = FilterParams(mode="certified", prediction="oracle", dodge_rays=True, dodge_steps=30)
+    pose = jnp.array([4.2, 0.0, jnp.pi])
+    points, vel = jnp.array([[4.3, -0.6]]), jnp.array([[0.2, 0.2]])
+    xs = positions(pose, jnp.zeros((1, 30, 2)), fp)  # (1, 30, 2) held still
+    np.testing.assert_allclose(float(predicted_gap(xs, points, vel, fp)[0]), np.hypot(0.34, 0.36), atol=1e-5)
+    np.testing.assert_allclose(float(predicted_gap(xs, points, vel, fp, 5.0 - 0.4)[0]), 0.1, atol=1e-5)
+    ranges, a = jnp.full(40, 3.0), jnp.zeros(2)
+    assert int(certify(a, ranges, fp, (pose, points, vel))[1]) == 0
+    sent, k = certify(a, ranges, fp, (pose, points, vel), 4.6)
+    assert int(k) == 3 and float(jnp.abs(sent).max()) > 0
+    # the wall's position comes from the environment, only with the flag
+    from jaxform.safety.shield import bounce_walls
+    assert bounce_walls(fp, env.EnvParams()) is None
+    assert bounce_walls(fp.replace(dodge_bounce=True), env.EnvParams()) == pytest.approx(4.6)
+    with pytest.raises(config.ConfigError, match="filter.dodge_bounce: needs filter.prediction: oracle or scan"):
+        config.load_dict({"filter": {"dodge_bounce": True}})
+    with pytest.raises(config.ConfigError, match="filter.bounce_inset: must be non-negative"):
+        config.load_dict({"filter": {"prediction": "oracle", "dodge_bounce": True, "bounce_inset": -0.1}})
+
+
+def test_the_dodge_sees_the_turn_back_in_closed_loop(state_factory):
+    """Robot 0 stands 0.7 m from the east wall, facing it, while a dynamic cylinder heads north-east for
+    the wall just south of it. Straight on, the cylinder's predicted path passes the robot by, so the
+    dodge (every return, kept off the walls, turning first) waits until the cylinder has turned back
+    off the wall, and it is hit. Predicting the turn back (dodge_bounce), on the oracle's velocities or
+    the robot's own scans, it steps aside in time."""
+    pose = ((4.3, 0.0, 0.0), (3.3, 0.6, 0.0), (3.3, -0.6, 0.0))
+    dynamic = ((4.3, -1.2, 0.2, 0.15, 0.26),)
+    for prediction in ("oracle", "scan"):
+        fp = FilterParams(mode="certified", prediction=prediction, dodge_rays=True, dodge_steps=30, track_steps=10,
+                          dodge_box=True, dodge_turns=(5, 10, 15, 20))
+        hit, _, _ = dodge_scene(state_factory, fp, pose=pose, dynamic=dynamic)
+        assert hit.any(), prediction
+        hit, fallback, _ = dodge_scene(state_factory, fp.replace(dodge_bounce=True), pose=pose, dynamic=dynamic)
+        assert not hit.any() and (fallback == 3).any(), prediction

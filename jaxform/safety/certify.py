@@ -19,9 +19,10 @@ safe, but a robot held in place can still be driven into by a body that does not
 velocity of the body under the nearest obstacle point (or, with dodge_rays, under each return), each
 candidate action is held for dodge_steps (with dodge_turns, some turn in place first and then drive) and
 scored by its smallest predicted distance to those points that move, at constant velocity (with
-dodge_box, also by how far it leaves the state box). When the chosen action passes closer than
-collision_dist + dodge_margin to a moving point, the certified candidate with the best score is sent
-instead. Every candidate sent is still certified (or a turn in place), so the guarantee holds.
+dodge_bounce, turning back off the arena's walls; with dodge_box, also by how far it leaves the state
+box). When the chosen action passes closer than collision_dist + dodge_margin to a moving point, the
+certified candidate with the best score is sent instead. Every candidate sent is still certified (or a
+turn in place), so the guarantee holds.
 """
 
 from __future__ import annotations
@@ -58,12 +59,22 @@ def positions(pose: jax.Array, plans: jax.Array, p: FilterParams) -> jax.Array:
     return jax.vmap(lambda u: rollout(pose, u, p.dt)[1:, :2])(plans)
 
 
-def predicted_gap(xs: jax.Array, points: jax.Array, velocities: jax.Array, p: FilterParams):
+def bounce(x: jax.Array, lim: jax.Array) -> jax.Array:
+    """x (..., 2) folded into [-lim, lim] per coordinate: where a point that moves straight to x would be
+    if it turned back elastically off walls at +-lim (a triangle wave of period 4 lim)."""
+    y = jnp.mod(x + lim, 4.0 * lim)
+    return jnp.where(y > 2.0 * lim, 4.0 * lim - y, y) - lim
+
+
+def predicted_gap(xs: jax.Array, points: jax.Array, velocities: jax.Array, p: FilterParams, walls=None):
     """(K,) smallest distance between the held positions xs (K, S, 2) and the points (P, 2) that move,
     each at its velocity (P, 2); inf if none moves (near a static point the bound alone keeps the robot
-    safe)."""
+    safe). walls: None (straight on), or where the points turn back off the arena's walls (|x|, |y|;
+    filter.dodge_bounce); a point already beyond it turns back where it is."""
     k = jnp.arange(1, xs.shape[1] + 1, dtype=xs.dtype)[:, None, None] * p.dt  # (S, 1, 1)
     where = points[None] + k * velocities[None]  # (S, P, 2)
+    if walls is not None:
+        where = bounce(where, jnp.maximum(walls, jnp.abs(points)))
     gap = xs[:, :, None, :] - where[None]  # (K, S, P, 2)
     dist = jnp.sqrt(jnp.sum(gap * gap, -1) + 1e-12)
     moves = jnp.sum(velocities * velocities, -1) > 1e-4  # (P,)
@@ -98,7 +109,7 @@ def dodge_plans(a: jax.Array, p: FilterParams) -> jax.Array:
     return jnp.concatenate(plans, 0)
 
 
-def certify(a: jax.Array, ranges: jax.Array, p: FilterParams, threat=None):
+def certify(a: jax.Array, ranges: jax.Array, p: FilterParams, threat=None, walls=None):
     """The action to send for one robot: `a` (2,) if certified, else the first certified fallback.
 
     Fallbacks in order: half speed with the same turn, then a turn in place (speed 0), which keeps the
@@ -109,7 +120,7 @@ def certify(a: jax.Array, ranges: jax.Array, p: FilterParams, threat=None):
     turning left and right in front of the obstacle (docs/safety.md).
     threat: None, or (pose (3,), points (P, 2), velocities (P, 2)): the nearest obstacle point (P = 1) or
     every return (filter.dodge_rays) and the velocities of the bodies under them, for the dodge (module
-    docstring).
+    docstring). walls: with filter.dodge_bounce, where the predicted points turn back (`predicted_gap`).
     Returns (action (2,), fallback index: 0 = `a`, 1 half speed, 2 the turn in place, 3 a dodge).
     """
     n_rays = ranges.shape[0]
@@ -130,7 +141,7 @@ def certify(a: jax.Array, ranges: jax.Array, p: FilterParams, threat=None):
     plans = dodge_plans(candidates[k], p)  # (K, S, 2), the chosen action held first
     dodges = plans[:, 0]  # (K, 2) what each sends now
     xs = positions(pose, plans, p)  # (K, S, 2)
-    gaps = predicted_gap(xs, points, velocities, p)  # (K,), inf unless a point moves
+    gaps = predicted_gap(xs, points, velocities, p, walls)  # (K,), inf unless a point moves
     # with dodge_box, a candidate that leaves the state box scores as a pass that close (box_gap)
     score = jnp.minimum(gaps, box_gap(xs, p)) if p.dodge_box else gaps
     # A turn in place keeps the centre; everything that moves it must pass the bound (the chosen one has).

@@ -17,7 +17,7 @@ from ..env.observation import column, perceived_points
 from .certify import certify
 from .params import FilterParams
 from .tracker import returns as tracker_returns
-from .shield import dodge_threat, init_track, oracle_ray_velocities, oracle_velocities, point_velocities, restart_track
+from .shield import bounce_walls, dodge_threat, init_track, oracle_ray_velocities, oracle_velocities, point_velocities, restart_track
 
 
 def proposals(kind: str, p: env.EnvParams):
@@ -51,7 +51,8 @@ def run(key, p: env.EnvParams, fp: FilterParams, kind: str, n_envs: int, n_steps
         vel, track = point_velocities(fp, p, state, obs, track)
         if certified and vel is not None:  # with the dodge
             threat = dodge_threat(p, state.pose, obs, vel)
-            a, _ = jax.vmap(lambda ai, r, t: certify(ai, r, fp, t))(a, obs[:, : p.n_rays], threat)
+            walls = bounce_walls(fp, p)
+            a, _ = jax.vmap(lambda ai, r, t: certify(ai, r, fp, t, walls))(a, obs[:, : p.n_rays], threat)
         elif certified:
             a, _ = jax.vmap(lambda ai, r: certify(ai, r, fp))(a, obs[:, : p.n_rays])
         obs2, state2, _, term, trunc, info = env.step(k_s, state, a, p)

@@ -70,6 +70,11 @@ class FilterParams:
     dodge_box: bool = struct.field(pytree_node=False, default=False)
     # more candidates: turn in place either way for each of these many steps, then full speed straight
     dodge_turns: Tuple[int, ...] = struct.field(pytree_node=False, default=())
+    # predict the moving points turning back off the arena's walls (env.arena_half), as the dynamic
+    # obstacles do, instead of straight through them; bounce_inset m inside the walls, where a body's
+    # near side turns back (its centre at arena_half - r: 2r inside, 0.3-0.5 m for the dynamic obstacles)
+    dodge_bounce: bool = struct.field(pytree_node=False, default=False)
+    bounce_inset: float = 0.4
     # --- prediction: scan (tracker.py) ---
     track_steps: int = struct.field(pytree_node=False, default=5)  # k: approach speeds over the last k steps
     track_deadband: float = 0.1  # m/s: slower approaches are the scan's sampling noise, taken as still
@@ -118,6 +123,9 @@ def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParam
         "needs filter.prediction: oracle or scan (there is no dodge without it)")
     req(all(isinstance(m, int) and 1 <= m < p.dodge_steps for m in p.dodge_turns), "dodge_turns",
         "each must be an integer in 1..dodge_steps - 1")
+    req(not p.dodge_bounce or p.prediction in ("oracle", "scan"), "dodge_bounce",
+        "needs filter.prediction: oracle or scan (there is no dodge without it)")
+    req(p.bounce_inset >= 0, "bounce_inset", "must be non-negative")
     req(p.dodge_points >= 1, "dodge_points", "must be at least 1")
     req(p.track_steps >= 1, "track_steps", "must be at least 1")
     req(p.track_deadband >= 0, "track_deadband", "must be non-negative")

@@ -121,6 +121,12 @@ def dodge_threat(p: EnvParams, pose: jax.Array, obs: jax.Array, velocities: jax.
     return pose, perceived_points(obs, pose, p)[1][:, None], velocities[:, 2:3]
 
 
+def bounce_walls(fp: FilterParams, p: EnvParams):
+    """Where the dodge's predicted points turn back off the arena's walls (`certify.predicted_gap`):
+    bounce_inset inside them with filter.dodge_bounce, else None (straight on, through them)."""
+    return p.arena_half - fp.bounce_inset if fp.dodge_bounce else None
+
+
 def filter_actions(fp: FilterParams, p: EnvParams, pose, obs, a_rl, warm, velocities=None):
     """The filter for a batch of environments: pose (*B, N, 3), obs (*B, N, D), a_rl (*B, N, 2),
     warm (*B, N, T, 2), with any leading batch dims B (none for one environment). All B x N robots
@@ -153,7 +159,8 @@ def filter_actions(fp: FilterParams, p: EnvParams, pose, obs, a_rl, warm, veloci
                 threat = jax.vmap(lambda x, o, v: dodge_threat(p, x, o, v))(
                     pose.reshape(-1, n, 3), obs.reshape((-1, n) + obs.shape[1:]), velocities.reshape((-1, n) + velocities.shape[1:]))
                 threat = jax.tree.map(lambda v: v.reshape((-1,) + v.shape[2:]), threat)  # (B N, ...)
-                a_safe, fallback = jax.vmap(lambda a, r, t: certify(a, r, fp, t))(a_safe, obs[:, : p.n_rays], threat)
+                walls = bounce_walls(fp, p)
+                a_safe, fallback = jax.vmap(lambda a, r, t: certify(a, r, fp, t, walls))(a_safe, obs[:, : p.n_rays], threat)
             delta = jnp.abs(a_safe - a_rl)
             info = {**info, "fallback": fallback, "delta": delta, "changed": jnp.max(delta, -1) > fp.changed_tol}
     unflat = lambda v: v.reshape(lead + v.shape[1:])  # noqa: E731
