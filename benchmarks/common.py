@@ -43,6 +43,29 @@ def filter_variant(spec: str, base=None):
     return check_filter_params(base.replace(solver=solver, iterations=int(k), **kw))
 
 
+# The dodge settings that dodge.py (as FilterParams fields) and dodge_ablation.py (as --set overrides,
+# `filter_overrides`) compare (docs/safety.md): every moving return over 3 s, on the oracle's velocities
+# or on the robot's own scans (k = 10); kept off the walls, turns before driving away (of 4 lengths or
+# every length up to 2 s), and the points predicted turning back off the arena's walls.
+ORACLE_RAYS_3S = dict(prediction="oracle", dodge_rays=True, dodge_steps=30)
+SCAN_RAYS_3S = dict(prediction="scan", dodge_rays=True, dodge_steps=30, track_steps=10)
+BOX = dict(dodge_box=True)
+TURNS = dict(dodge_turns=(5, 10, 15, 20))
+TURNS_ALL = dict(dodge_turns=tuple(range(1, 21)))
+BOUNCE = dict(dodge_bounce=True)
+
+
+def filter_overrides(settings: dict) -> list:
+    """FilterParams fields as `--set filter.KEY=VALUE` overrides, in YAML: true, [5,10,15,20]."""
+    def yaml(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, tuple):
+            return "[" + ",".join(map(str, v)) + "]"
+        return str(v)
+    return [f"filter.{k}={yaml(v)}" for k, v in settings.items()]
+
+
 def parse_seeds(text: str) -> list:
     """The trained seeds of `--agent-seeds S,S,...`: distinct integers >= 0, or SystemExit saying why."""
     try:

@@ -38,26 +38,24 @@ import sys
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from common import filter_variant, write_results  # noqa: E402
+from common import (BOUNCE, BOX, ORACLE_RAYS_3S, SCAN_RAYS_3S, TURNS, TURNS_ALL, filter_variant,  # noqa: E402
+                    write_results)
 
 DYNAMIC = dict(n_dynamic_min=3, n_dynamic_max=4, dynamic_speed_max=0.3)
 # The filter's prediction settings compared; *_rays: the dodge on every moving return, over 3 s
+WALLS = {**BOX, **TURNS}  # kept off the walls, with turns in place before driving away
 PREDICTIONS = {"none": {}, "oracle": dict(prediction="oracle"), "scan": dict(prediction="scan"),
-               "oracle_rays": dict(prediction="oracle", dodge_rays=True, dodge_steps=30),
-               "scan_rays": dict(prediction="scan", dodge_rays=True, dodge_steps=30, track_steps=10)}
-# and kept off the walls, with turns in place before driving away (filter.dodge_box, filter.dodge_turns)
-WALLS = dict(dodge_box=True, dodge_turns=(5, 10, 15, 20))
-TURNS_ALL = tuple(range(1, 21))  # turns of every length up to 2 s
-PREDICTIONS.update({"oracle_rays_box_turns": {**PREDICTIONS["oracle_rays"], **WALLS},
-                    "scan_rays_box_turns": {**PREDICTIONS["scan_rays"], **WALLS},
-                    # each flag alone, and turns of every length
-                    "oracle_rays_box": {**PREDICTIONS["oracle_rays"], "dodge_box": True},
-                    "oracle_rays_turns": {**PREDICTIONS["oracle_rays"], "dodge_turns": WALLS["dodge_turns"]},
-                    "oracle_rays_box_turns_all": {**PREDICTIONS["oracle_rays"], **WALLS, "dodge_turns": TURNS_ALL},
-                    "scan_rays_box_turns_all": {**PREDICTIONS["scan_rays"], **WALLS, "dodge_turns": TURNS_ALL},
-                    # and the moving points predicted turning back off the arena's walls (filter.dodge_bounce)
-                    "oracle_rays_box_turns_bounce": {**PREDICTIONS["oracle_rays"], **WALLS, "dodge_bounce": True},
-                    "scan_rays_box_turns_bounce": {**PREDICTIONS["scan_rays"], **WALLS, "dodge_bounce": True}})
+               "oracle_rays": ORACLE_RAYS_3S, "scan_rays": SCAN_RAYS_3S,
+               "oracle_rays_box_turns": {**ORACLE_RAYS_3S, **WALLS},
+               "scan_rays_box_turns": {**SCAN_RAYS_3S, **WALLS},
+               # each flag alone, and turns of every length
+               "oracle_rays_box": {**ORACLE_RAYS_3S, **BOX},
+               "oracle_rays_turns": {**ORACLE_RAYS_3S, **TURNS},
+               "oracle_rays_box_turns_all": {**ORACLE_RAYS_3S, **BOX, **TURNS_ALL},
+               "scan_rays_box_turns_all": {**SCAN_RAYS_3S, **BOX, **TURNS_ALL},
+               # and the moving points predicted turning back off the arena's walls (filter.dodge_bounce)
+               "oracle_rays_box_turns_bounce": {**ORACLE_RAYS_3S, **WALLS, **BOUNCE},
+               "scan_rays_box_turns_bounce": {**SCAN_RAYS_3S, **WALLS, **BOUNCE}}
 PROPOSALS = ("still", "random", "adversarial")  # closed_loop's (jaxform.safety.closed_loop.proposals)
 DEFAULT_PREDICTIONS = ("none", "oracle", "scan", "oracle_rays", "scan_rays")
 

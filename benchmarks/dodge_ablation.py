@@ -18,46 +18,42 @@ import sys
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from common import parse_seeds, write_results  # noqa: E402
+from common import (BOUNCE, BOX, ORACLE_RAYS_3S, SCAN_RAYS_3S, TURNS, TURNS_ALL, filter_overrides,  # noqa: E402
+                    parse_seeds, write_results)
 
-ORACLE = ["filter.prediction=oracle"]
-RAYS = ORACLE + ["filter.dodge_rays=true"]
-RAYS_3S = RAYS + ["filter.dodge_steps=30"]
-SCAN_RAYS_3S = ["filter.prediction=scan", "filter.dodge_rays=true", "filter.dodge_steps=30", "filter.track_steps=10"]
-BOX = ["filter.dodge_box=true"]  # kept off the walls
-TURNS = ["filter.dodge_turns=[5,10,15,20]"]  # turns in place before driving away
-TURNS_ALL = ["filter.dodge_turns=[" + ",".join(map(str, range(1, 21))) + "]"]  # every length 1..20 steps
-BOUNCE = ["filter.dodge_bounce=true"]  # the moving points predicted turning back off the arena's walls
-VARIANTS = {
-    "none": [],  # the check alone: passive safety
+ORACLE = dict(prediction="oracle")
+RAYS = {**ORACLE, "dodge_rays": True}
+SETTINGS = {  # FilterParams fields, as the --set overrides of VARIANTS
+    "none": {},  # the check alone: passive safety
     "oracle": ORACLE,  # the dodge on the nearest obstacle point, held 1 s
-    "oracle_3s": ORACLE + ["filter.dodge_steps=30"],
-    "scan": ["filter.prediction=scan"],
-    "scan_3s": ["filter.prediction=scan", "filter.dodge_steps=30"],
+    "oracle_3s": {**ORACLE, "dodge_steps": 30},
+    "scan": dict(prediction="scan"),
+    "scan_3s": dict(prediction="scan", dodge_steps=30),
     "rays": RAYS,  # every moving return (its 8 nearest), held 1 s
-    "rays_2s": RAYS + ["filter.dodge_steps=20"],
-    "rays_3s": RAYS_3S,
-    "rays_3s_all_points": RAYS_3S + ["filter.dodge_points=40"],
+    "rays_2s": {**RAYS, "dodge_steps": 20},
+    "rays_3s": ORACLE_RAYS_3S,
+    "rays_3s_all_points": {**ORACLE_RAYS_3S, "dodge_points": 40},
     # every return from the robot's own scans (tracker.ray_velocities), over k = 5 or 10 steps
-    "scan_rays_3s_k5": SCAN_RAYS_3S[:3],
+    "scan_rays_3s_k5": {k: v for k, v in SCAN_RAYS_3S.items() if k != "track_steps"},
     "scan_rays_3s": SCAN_RAYS_3S,
     # and kept off the walls (filter.dodge_box), with turns in place before driving away (filter.dodge_turns)
-    "rays_3s_box": RAYS_3S + BOX,
-    "rays_3s_box_turns": RAYS_3S + BOX + TURNS,
-    "rays_3s_turns": RAYS_3S + TURNS,
-    "scan_rays_3s_turns": SCAN_RAYS_3S + TURNS,
-    "scan_rays_3s_box": SCAN_RAYS_3S + BOX,
-    "scan_rays_3s_box_turns": SCAN_RAYS_3S + BOX + TURNS,
+    "rays_3s_box": {**ORACLE_RAYS_3S, **BOX},
+    "rays_3s_box_turns": {**ORACLE_RAYS_3S, **BOX, **TURNS},
+    "rays_3s_turns": {**ORACLE_RAYS_3S, **TURNS},
+    "scan_rays_3s_turns": {**SCAN_RAYS_3S, **TURNS},
+    "scan_rays_3s_box": {**SCAN_RAYS_3S, **BOX},
+    "scan_rays_3s_box_turns": {**SCAN_RAYS_3S, **BOX, **TURNS},
     # a dodge that starts earlier: a predicted pass within 0.15 + 0.2 or 0.3 m (default 0.1)
-    "scan_rays_3s_box_turns_m20": SCAN_RAYS_3S + BOX + TURNS + ["filter.dodge_margin=0.2"],
-    "scan_rays_3s_box_turns_m30": SCAN_RAYS_3S + BOX + TURNS + ["filter.dodge_margin=0.3"],
+    "scan_rays_3s_box_turns_m20": {**SCAN_RAYS_3S, **BOX, **TURNS, "dodge_margin": 0.2},
+    "scan_rays_3s_box_turns_m30": {**SCAN_RAYS_3S, **BOX, **TURNS, "dodge_margin": 0.3},
     # turns of every length, closed under the receding horizon's shift (docs/safety.md)
-    "rays_3s_box_turns_all": RAYS_3S + BOX + TURNS_ALL,
-    "scan_rays_3s_box_turns_all": SCAN_RAYS_3S + BOX + TURNS_ALL,
+    "rays_3s_box_turns_all": {**ORACLE_RAYS_3S, **BOX, **TURNS_ALL},
+    "scan_rays_3s_box_turns_all": {**SCAN_RAYS_3S, **BOX, **TURNS_ALL},
     # and the bodies predicted turning back off the arena's walls, as the dynamic obstacles do (filter.dodge_bounce)
-    "rays_3s_box_turns_bounce": RAYS_3S + BOX + TURNS + BOUNCE,
-    "scan_rays_3s_box_turns_bounce": SCAN_RAYS_3S + BOX + TURNS + BOUNCE,
+    "rays_3s_box_turns_bounce": {**ORACLE_RAYS_3S, **BOX, **TURNS, **BOUNCE},
+    "scan_rays_3s_box_turns_bounce": {**SCAN_RAYS_3S, **BOX, **TURNS, **BOUNCE},
 }
+VARIANTS = {name: filter_overrides(kw) for name, kw in SETTINGS.items()}
 DYNAMIC_CASES = ("3 dynamic", "4 dynamic")
 
 

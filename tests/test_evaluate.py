@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxform import env, evaluate
+from jaxform import config, env, evaluate
 from jaxform.agents.dmpc import controller
 from jaxform.env.observation import column, observe, scan
 from jaxform.safety.params import FilterParams
@@ -389,3 +389,18 @@ def test_dodge_hits_traces_give_the_oracle_its_true_velocities(bench_module):
     tr = dodge_hits.traces(act, case, fp, 0, i)
     assert tr["given"].sum() > 10  # the robots saw moving bodies and the dodge got their velocities
     assert tr["vel_err"].sum() / tr["given"].sum() < 1e-4
+
+
+def test_dodge_benchmarks_state_each_setting_once(bench_module):
+    """dodge_ablation's --set overrides are made from the same FilterParams fields dodge.py uses
+    (common.filter_overrides): loaded as a config, each variant gives exactly those fields."""
+    ablation = bench_module("dodge_ablation")
+    assert set(ablation.VARIANTS) == set(ablation.SETTINGS)
+    for name, kw in ablation.SETTINGS.items():
+        fp = config.load_dict({}, overrides=ablation.VARIANTS[name])["filter"]
+        assert fp == config.load_dict({})["filter"].replace(**kw), name
+        assert all(getattr(fp, k) == v and type(getattr(fp, k)) is type(getattr(FilterParams(), k)) for k, v in kw.items()), name
+    assert ablation.VARIANTS["scan_rays_3s_box_turns_bounce"][-3:] == [
+        "filter.dodge_box=true", "filter.dodge_turns=[5,10,15,20]", "filter.dodge_bounce=true"]
+    dodge = bench_module("dodge")
+    assert dodge.PREDICTIONS["scan_rays_box_turns_bounce"] == ablation.SETTINGS["scan_rays_3s_box_turns_bounce"]
