@@ -14,7 +14,10 @@ class that fits:
                 of the steps where the robot saw them;
   caught        the rest: seen, dodged or not, and caught in the open.
 Each hit also has vel_err_mps: over its last LOOK steps, the mean error of the velocities the dodge was
-given on the hitting body's returns, against the body's own (0 with the oracle's).
+given on the hitting body's returns, against the body's own (0 with the oracle's); still_s: how long the
+robot's centre had not moved (under the check a robot is only hit standing or turning in place);
+dodge_lead_s: how long before the hit its first dodge in those steps came; other_m: the nearest other
+dynamic obstacle's surface from its centre at the hit.
 Writes benchmarks/results/dodge_hits.json (or NAME.json): per variant and case, the counts and each hit.
 """
 
@@ -58,7 +61,7 @@ def traces(act, case, fp, seed: int, i: int):
         miss = rv[:, :, None, :] - obstacles.dyn_vel[None, None]  # (N, R, M, 2) against the body's true velocity
         err = jnp.sum(jnp.where(given, jnp.sqrt(jnp.sum(miss * miss, -1)), 0.0), 1)  # (N, M)
         return c, {"vel_err": err, "pose": s.pose, "fallback": o["finfo"]["fallback"], "dyn_pos": obstacles.dyn_pos,
-                   "dyn_vel": obstacles.dyn_vel, "dyn_r": obstacles.dyn_r, "seen": jnp.sum(on, 1),
+                   "dyn_vel": obstacles.dyn_vel, "dyn_r": obstacles.dyn_r, "dyn_mask": obstacles.dyn_mask, "seen": jnp.sum(on, 1),
                    "given": jnp.sum(given, 1), "hit": o["info"]["collision_obstacle"], "done": o["done"]}
 
     def one(k):
@@ -69,7 +72,7 @@ def traces(act, case, fp, seed: int, i: int):
     return jax.tree.map(np.asarray, jax.block_until_ready(jax.jit(jax.vmap(one))(keys)))
 
 
-def classify(tr: dict, arena_half: float) -> list:
+def classify(tr: dict, arena_half: float, dt: float = 0.1) -> list:
     """One record per episode that ends with an obstacle hit."""
     out = []
     done = tr["done"]
@@ -78,8 +81,11 @@ def classify(tr: dict, arena_half: float) -> list:
         if not tr["hit"][e, t].any():
             continue
         i = int(np.argmax(tr["hit"][e, t]))  # the robot hit
-        centre = np.linalg.norm(tr["pose"][e, t, i, None, :2] - tr["dyn_pos"][e, t], axis=-1) - tr["dyn_r"][e, t]
-        j = int(np.argmin(centre))  # by the obstacle nearest to it
+        surface = np.where(tr["dyn_mask"][e, t], np.linalg.norm(tr["pose"][e, t, i, None, :2] - tr["dyn_pos"][e, t], axis=-1)
+                           - tr["dyn_r"][e, t], np.inf)  # (M,) from the robot's centre; inactive slots never
+        j = int(np.argmin(surface))  # by the obstacle nearest to it
+        moved = np.linalg.norm(np.diff(tr["pose"][e, : t + 1, i, :2], axis=0), axis=-1) > 1e-3  # (t,) its centre moved
+        dodges = np.where(tr["fallback"][e, max(0, t - LOOK): t + 1, i] == 3)[0]
         lo = max(0, t - LOOK)
         wall = arena_half - np.max(np.abs(tr["pose"][e, : t + 1, i, :2]), -1)  # (t + 1,)
         closer = np.where((np.diff(wall) < -1e-3) & (wall[1:] < WALL_NEAR + 0.05))[0]
@@ -93,7 +99,13 @@ def classify(tr: dict, arena_half: float) -> list:
                # the mean error of the velocities the dodge was given on this body's returns (m/s)
                "vel_err_mps": round(float(tr["vel_err"][e, lo: t + 1, i, j].sum()
                                           / max(tr["given"][e, lo: t + 1, i, j].sum(), 1)), 3),
-               "dodged": bool(np.any(tr["fallback"][e, lo: t + 1, i] == 3))}
+               "dodged": bool(np.any(tr["fallback"][e, lo: t + 1, i] == 3)),
+               # how long its centre had stood still (stopped, or turning in place) when hit
+               "still_s": round(float((np.argmax(moved[::-1]) if moved.any() else t) * dt), 2),
+               # how long before the hit its first dodge in the window came; None: no dodge
+               "dodge_lead_s": round(float((t - lo - dodges[0]) * dt), 2) if dodges.size else None,
+               # the nearest other obstacle's surface from its centre at the hit (m); None: no other
+               "other_m": round(float(np.min(np.delete(surface, j))), 3) if np.isfinite(np.delete(surface, j)).any() else None}
         rec["class"] = ("wall" if rec["wall_m"] < WALL_NEAR else "bounce" if rec["bounce"] else
                         "unseen" if rec["given_share"] < 0.5 else "caught")
         out.append(rec)
@@ -122,7 +134,7 @@ def main(argv=None) -> int:
             if case.label not in DYNAMIC_CASES:
                 continue
             t0 = time.perf_counter()
-            hits = classify(traces(act, case, fp, args.seed, i), case.params.arena_half)
+            hits = classify(traces(act, case, fp, args.seed, i), case.params.arena_half, case.params.dt)
             counts = {c: sum(h["class"] == c for h in hits) for c in ("wall", "bounce", "unseen", "caught")}
             counts["wall_by_dodge"] = sum(h["class"] == "wall" and h["by_dodge"] for h in hits)
             errs = [h["vel_err_mps"] for h in hits if h["given_share"] > 0]

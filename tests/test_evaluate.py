@@ -351,11 +351,17 @@ def test_dodge_hits_classes_by_hand(bench_module):
     (at the wall, driven there by a dodge or not; after a bounce; unseen; caught), and the others none."""
     dodge_hits = bench_module("dodge_hits")
 
-    E, T, N, M = 5, 60, 3, 1
+    E, T, N, M = 5, 60, 3, 2
     tr = {"pose": np.zeros((E, T, N, 3)), "fallback": np.zeros((E, T, N), int), "dyn_pos": np.full((E, T, M, 2), 2.0),
           "dyn_vel": np.full((E, T, M, 2), 0.2), "dyn_r": np.full((E, T, M), 0.2), "seen": np.ones((E, T, N, M), int),
           "given": np.ones((E, T, N, M), int), "hit": np.zeros((E, T, N), bool), "done": np.zeros((E, T), bool),
-          "vel_err": np.full((E, T, N, M), 0.05)}  # per step, the summed error of the velocities given
+          "vel_err": np.full((E, T, N, M), 0.05),  # per step, the summed error of the velocities given
+          "dyn_mask": np.ones((E, T, M), bool)}
+    # the second slot: inactive, at the origin (nearer than the first to every hit robot), but in episode 3
+    # active, 2.8 m beyond robot 1's centre at the hit
+    tr["dyn_mask"][:, :, 1] = False
+    tr["dyn_pos"][:, :, 1] = 0.0
+    tr["dyn_mask"][3, :, 1], tr["dyn_pos"][3, :, 1] = True, [0.35, 3.0]
     for e in range(1, E):  # episode 0 times out unhit; the others end at step 50 with robot 1 hit
         tr["done"][e, 50] = tr["hit"][e, 50, 1] = True
     # 1 and 2: robot 1 drives east to 0.3 m from the wall, one step of it within 0.45 m a dodge in 1 only
@@ -365,10 +371,17 @@ def test_dodge_hits_classes_by_hand(bench_module):
     tr["fallback"][2, 9, 1] = 3  # the step from 4.45 to 4.50 m, 0.5 m from it: too far to count
     tr["dyn_vel"][3, 30:, 0, 0] = -0.2  # 3: the obstacle turned back off a wall 20 steps before
     tr["given"][4, 20:] = 0  # 4: the last 30 of its 40 steps seen, no velocity given
+    tr["pose"][3, :, 1, 0] = 0.01 * np.minimum(np.arange(T), 35)  # 3: robot 1 stops at step 35, 1.5 s before the hit
+    tr["fallback"][3, [5, 20, 42], 1] = 3  # dodges at steps 5 (before the window), 20 (3 s before) and 42
     recs = dodge_hits.classify(tr, arena_half=5.0)
     assert [(r["episode"], r["class"], r["by_dodge"]) for r in recs] == [
         (1, "wall", True), (2, "wall", False), (3, "bounce", False), (4, "unseen", False)]
     assert recs[0]["wall_m"] == pytest.approx(0.3) and recs[0]["robot"] == 1
+    assert recs[2]["still_s"] == pytest.approx(1.5) and recs[2]["dodge_lead_s"] == pytest.approx(3.0)
+    assert recs[3]["still_s"] == pytest.approx(5.0) and recs[3]["dodge_lead_s"] is None and recs[3]["other_m"] is None
+    assert recs[0]["still_s"] == pytest.approx(3.6)  # at 4.7 m from step 14 on
+    assert [r["obstacle"] for r in recs] == [0, 0, 0, 0]  # never the inactive slot
+    assert recs[2]["other_m"] == pytest.approx(2.8) and recs[0]["other_m"] is None
     assert recs[2]["vel_err_mps"] == pytest.approx(0.05)
     tr["vel_err"][1, 30:, 1] = 0.25  # window steps 10..50: 20 at 0.05, 21 at 0.25
     assert dodge_hits.classify(tr, arena_half=5.0)[0]["vel_err_mps"] == pytest.approx((20 * 0.05 + 21 * 0.25) / 41, abs=1e-3)
