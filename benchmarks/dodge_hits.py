@@ -16,8 +16,9 @@ class that fits:
 Each hit also has vel_err_mps: over its last LOOK steps, the mean error of the velocities the dodge was
 given on the hitting body's returns, against the body's own (0 with the oracle's); still_s: how long the
 robot's centre had not moved (under the check a robot is only hit standing or turning in place);
-dodge_lead_s: how long before the hit its first dodge in those steps came; other_m: the nearest other
-dynamic obstacle's surface from its centre at the hit.
+dodge_lead_s: how long before the hit its first dodge in those steps came; dodge_share and
+back_to_policy: the share of those steps with a dodge sent, and how often a dodge gave way to the
+policy's own action; other_m: the nearest other dynamic obstacle's surface from its centre at the hit.
 Writes benchmarks/results/dodge_hits.json (or NAME.json): per variant and case, the counts and each hit.
 """
 
@@ -85,7 +86,8 @@ def classify(tr: dict, arena_half: float, dt: float = 0.1) -> list:
                            - tr["dyn_r"][e, t], np.inf)  # (M,) from the robot's centre; inactive slots never
         j = int(np.argmin(surface))  # by the obstacle nearest to it
         moved = np.linalg.norm(np.diff(tr["pose"][e, : t + 1, i, :2], axis=0), axis=-1) > 1e-3  # (t,) its centre moved
-        dodges = np.where(tr["fallback"][e, max(0, t - LOOK): t + 1, i] == 3)[0]
+        window = tr["fallback"][e, max(0, t - LOOK): t + 1, i]  # its fallbacks over the last LOOK steps
+        dodges = np.where(window == 3)[0]
         lo = max(0, t - LOOK)
         wall = arena_half - np.max(np.abs(tr["pose"][e, : t + 1, i, :2]), -1)  # (t + 1,)
         closer = np.where((np.diff(wall) < -1e-3) & (wall[1:] < WALL_NEAR + 0.05))[0]
@@ -104,6 +106,10 @@ def classify(tr: dict, arena_half: float, dt: float = 0.1) -> list:
                "still_s": round(float((np.argmax(moved[::-1]) if moved.any() else t) * dt), 2),
                # how long before the hit its first dodge in the window came; None: no dodge
                "dodge_lead_s": round(float((t - lo - dodges[0]) * dt), 2) if dodges.size else None,
+               # in those steps: the share with a dodge sent, and how often a dodge gave way to the policy's
+               # own action (fallback 3 then 0 or 1: the dodge holds for one step only)
+               "dodge_share": round(float(np.mean(window == 3)), 3),
+               "back_to_policy": int(np.sum((window[:-1] == 3) & (window[1:] <= 1))),
                # the nearest other obstacle's surface from its centre at the hit (m); None: no other
                "other_m": round(float(np.min(np.delete(surface, j))), 3) if np.isfinite(np.delete(surface, j)).any() else None}
         rec["class"] = ("wall" if rec["wall_m"] < WALL_NEAR else "bounce" if rec["bounce"] else

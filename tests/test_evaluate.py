@@ -378,6 +378,9 @@ def test_dodge_hits_classes_by_hand(bench_module):
         (1, "wall", True), (2, "wall", False), (3, "bounce", False), (4, "unseen", False)]
     assert recs[0]["wall_m"] == pytest.approx(0.3) and recs[0]["robot"] == 1
     assert recs[2]["still_s"] == pytest.approx(1.5) and recs[2]["dodge_lead_s"] == pytest.approx(3.0)
+    # steps 10..50: dodges at 20 and 42, each followed by the policy's action (fallback 0)
+    assert recs[2]["dodge_share"] == pytest.approx(2 / 41, abs=1e-3) and recs[2]["back_to_policy"] == 2
+    assert recs[3]["dodge_share"] == 0.0 and recs[3]["back_to_policy"] == 0
     assert recs[3]["still_s"] == pytest.approx(5.0) and recs[3]["dodge_lead_s"] is None and recs[3]["other_m"] is None
     assert recs[0]["still_s"] == pytest.approx(3.6)  # at 4.7 m from step 14 on
     assert [r["obstacle"] for r in recs] == [0, 0, 0, 0]  # never the inactive slot
