@@ -38,7 +38,7 @@ import sys
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from common import (BOUNCE, BOX, ORACLE_RAYS_3S, SCAN_RAYS_3S, TURNS, TURNS_ALL, filter_variant,  # noqa: E402
+from common import (BOUNCE, BOX, HOLD, ORACLE_RAYS_3S, SCAN_RAYS_3S, TURNS, TURNS_ALL, filter_variant,  # noqa: E402
                     write_results)
 
 DYNAMIC = dict(n_dynamic_min=3, n_dynamic_max=4, dynamic_speed_max=0.3)
@@ -55,7 +55,10 @@ PREDICTIONS = {"none": {}, "oracle": dict(prediction="oracle"), "scan": dict(pre
                "scan_rays_box_turns_all": {**SCAN_RAYS_3S, **BOX, **TURNS_ALL},
                # and the moving points predicted turning back off the arena's walls (filter.dodge_bounce)
                "oracle_rays_box_turns_bounce": {**ORACLE_RAYS_3S, **WALLS, **BOUNCE},
-               "scan_rays_box_turns_bounce": {**SCAN_RAYS_3S, **WALLS, **BOUNCE}}
+               "scan_rays_box_turns_bounce": {**SCAN_RAYS_3S, **WALLS, **BOUNCE},
+               # and each dodge held on for 1 s after its trigger (filter.dodge_hold)
+               "oracle_rays_box_turns_hold": {**ORACLE_RAYS_3S, **WALLS, **HOLD},
+               "scan_rays_box_turns_hold": {**SCAN_RAYS_3S, **WALLS, **HOLD}}
 PROPOSALS = ("still", "random", "adversarial")  # closed_loop's (jaxform.safety.closed_loop.proposals)
 DEFAULT_PREDICTIONS = ("none", "oracle", "scan", "oracle_rays", "scan_rays")
 
@@ -116,7 +119,8 @@ def step_cost(args):
                     k_a, k_s = jax.random.split(k)
                     a_rl = jax.random.uniform(k_a, (b, p.n_robots, 2), minval=lo, maxval=hi)
                     vel, track = point_velocities(fp, p, s, obs, track)
-                    a, warm, _ = filter_actions(fp, p, s.pose, obs, a_rl, warm, vel)
+                    a, warm, finfo = filter_actions(fp, p, s.pose, obs, a_rl, warm, vel, track)
+                    track = finfo.pop("track", track)
                     obs, s, *_ = jax.vmap(env.step, (0, 0, 0, None))(jax.random.split(k_s, b), s, a, p)
                     return (obs, s, warm, track), None  # (auto-resets not re-tracked: a cost figure only)
 

@@ -18,7 +18,7 @@ import sys
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from common import (BOUNCE, BOX, ORACLE_RAYS_3S, SCAN_RAYS_3S, TURNS, TURNS_ALL, filter_overrides,  # noqa: E402
+from common import (BOUNCE, BOX, HOLD, ORACLE_RAYS_3S, SCAN_RAYS_3S, TURNS, TURNS_ALL, filter_overrides,  # noqa: E402
                     parse_seeds, write_results)
 
 ORACLE = dict(prediction="oracle")
@@ -52,6 +52,11 @@ SETTINGS = {  # FilterParams fields, as the --set overrides of VARIANTS
     # and the bodies predicted turning back off the arena's walls, as the dynamic obstacles do (filter.dodge_bounce)
     "rays_3s_box_turns_bounce": {**ORACLE_RAYS_3S, **BOX, **TURNS, **BOUNCE},
     "scan_rays_3s_box_turns_bounce": {**SCAN_RAYS_3S, **BOX, **TURNS, **BOUNCE},
+    # and each dodge held on for 1 or 2 s after its trigger, not handing back at once (filter.dodge_hold)
+    "rays_3s_box_turns_hold": {**ORACLE_RAYS_3S, **BOX, **TURNS, **HOLD},
+    "scan_rays_3s_box_turns_hold": {**SCAN_RAYS_3S, **BOX, **TURNS, **HOLD},
+    "rays_3s_box_turns_hold20": {**ORACLE_RAYS_3S, **BOX, **TURNS, "dodge_hold": 20},
+    "scan_rays_3s_box_turns_hold20": {**SCAN_RAYS_3S, **BOX, **TURNS, "dodge_hold": 20},
 }
 VARIANTS = {name: filter_overrides(kw) for name, kw in SETTINGS.items()}
 DYNAMIC_CASES = ("3 dynamic", "4 dynamic")

@@ -8,7 +8,7 @@ RUN --protocol more_obstacles` (the same keys, the first --episodes of them), th
 again with a per-step trace, and each episode that ends with a robot hit by an obstacle gets the first
 class that fits:
   wall          the robot's centre is within WALL_NEAR of the arena's wall; `by_dodge` counts those that a
-                dodge (fallback 3) moved towards the wall at least once within WALL_NEAR + 0.05 m of it;
+                dodge (fallback 3, or 4 held on) moved towards the wall at least once within WALL_NEAR + 0.05 m of it;
   bounce        the obstacle that hit it turned back off a wall within the last LOOK steps;
   unseen        over the last LOOK steps its returns got a velocity (the dodge's input) on less than half
                 of the steps where the robot saw them;
@@ -87,7 +87,7 @@ def classify(tr: dict, arena_half: float, dt: float = 0.1) -> list:
         j = int(np.argmin(surface))  # by the obstacle nearest to it
         moved = np.linalg.norm(np.diff(tr["pose"][e, : t + 1, i, :2], axis=0), axis=-1) > 1e-3  # (t,) its centre moved
         window = tr["fallback"][e, max(0, t - LOOK): t + 1, i]  # its fallbacks over the last LOOK steps
-        dodges = np.where(window == 3)[0]
+        dodges = np.where(window >= 3)[0]  # 3 a dodge, 4 one held on (filter.dodge_hold)
         lo = max(0, t - LOOK)
         wall = arena_half - np.max(np.abs(tr["pose"][e, : t + 1, i, :2]), -1)  # (t + 1,)
         closer = np.where((np.diff(wall) < -1e-3) & (wall[1:] < WALL_NEAR + 0.05))[0]
@@ -95,21 +95,21 @@ def classify(tr: dict, arena_half: float, dt: float = 0.1) -> list:
         seen = tr["seen"][e, lo: t + 1, i, j] > 0
         given = tr["given"][e, lo: t + 1, i, j] > 0
         rec = {"episode": e, "step": int(t), "robot": i, "obstacle": j, "wall_m": round(float(wall[-1]), 3),
-               "by_dodge": bool(np.any(tr["fallback"][e, closer, i] == 3)),
+               "by_dodge": bool(np.any(tr["fallback"][e, closer, i] >= 3)),
                "bounce": bool(np.any(np.sign(vel) != np.sign(vel[:1]))),
                "given_share": round(float(given.sum() / max(seen.sum(), 1)), 3),
                # the mean error of the velocities the dodge was given on this body's returns (m/s)
                "vel_err_mps": round(float(tr["vel_err"][e, lo: t + 1, i, j].sum()
                                           / max(tr["given"][e, lo: t + 1, i, j].sum(), 1)), 3),
-               "dodged": bool(np.any(tr["fallback"][e, lo: t + 1, i] == 3)),
+               "dodged": bool(np.any(tr["fallback"][e, lo: t + 1, i] >= 3)),
                # how long its centre had stood still (stopped, or turning in place) when hit
                "still_s": round(float((np.argmax(moved[::-1]) if moved.any() else t) * dt), 2),
                # how long before the hit its first dodge in the window came; None: no dodge
                "dodge_lead_s": round(float((t - lo - dodges[0]) * dt), 2) if dodges.size else None,
                # in those steps: the share with a dodge sent, and how often a dodge gave way to the policy's
-               # own action (fallback 3 then 0 or 1: the dodge holds for one step only)
-               "dodge_share": round(float(np.mean(window == 3)), 3),
-               "back_to_policy": int(np.sum((window[:-1] == 3) & (window[1:] <= 1))),
+               # own action (fallback 3 or 4, then 0 or 1)
+               "dodge_share": round(float(np.mean(window >= 3)), 3),
+               "back_to_policy": int(np.sum((window[:-1] >= 3) & (window[1:] <= 1))),
                # the nearest other obstacle's surface from its centre at the hit (m); None: no other
                "other_m": round(float(np.min(np.delete(surface, j))), 3) if np.isfinite(np.delete(surface, j)).any() else None}
         rec["class"] = ("wall" if rec["wall_m"] < WALL_NEAR else "bounce" if rec["bounce"] else

@@ -114,7 +114,8 @@ def closed_loop_step(act: Callable, p: env.EnvParams, fp) -> Callable:
         obs, s, warm, track = c
         a_rl = act(obs)  # (N, 2)
         vel, track = point_velocities(fp, p, s, obs, track)  # None unless filter.prediction is set
-        a, warm, finfo = filter_actions(fp, p, s.pose, obs, a_rl, warm, vel)
+        a, warm, finfo = filter_actions(fp, p, s.pose, obs, a_rl, warm, vel, track)
+        track = finfo.pop("track", track)  # with filter.dodge_hold: the hold moved on
         obs2, s2, reward, term, trunc, info = env.step(key, s, a, p, a_rl)
         out = {"obs": obs, "state": s, "vel": vel, "finfo": finfo, "reward": reward, "term": term,
                "done": term | trunc, "info": info, "next_state": s2}

@@ -90,7 +90,8 @@ def make_iteration(sections):
         a_rl = jnp.where(ts.buffer.size < tc.warmup, a_rand, a_pi)
         # 2. the safety filter, on what each robot perceives
         vel, track = point_velocities(fp, p, ts.env_state, ts.obs, ts.track)  # None unless filter.prediction is set
-        a_safe, warm, finfo = filter_actions(fp, p, ts.env_state.pose, ts.obs, a_rl, ts.warm, vel)  # all E x N robots at once
+        a_safe, warm, finfo = filter_actions(fp, p, ts.env_state.pose, ts.obs, a_rl, ts.warm, vel, track)  # all E x N robots at once
+        track = finfo.pop("track", track)  # with filter.dodge_hold: the hold moved on
         # 3. step the environments (the reward penalises a_rl's deviation from a_safe)
         obs2, env_state, reward, term, trunc, info = jax.vmap(env.step, (0, 0, 0, None, 0))(
             jax.random.split(k_step, tc.envs), ts.env_state, a_safe, p, a_rl)

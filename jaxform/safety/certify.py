@@ -21,8 +21,9 @@ candidate action is held for dodge_steps (with dodge_turns, some turn in place f
 scored by its smallest predicted distance to those points that move, at constant velocity (with
 dodge_bounce, turning back off the arena's walls; with dodge_box, also by how far it leaves the state
 box). When the chosen action passes closer than collision_dist + dodge_margin to a moving point, the
-certified candidate with the best score is sent instead. Every candidate sent is still certified (or a
-turn in place), so the guarantee holds.
+certified candidate with the best score is sent instead; with dodge_hold, also for that many steps after,
+while it scores better than the chosen action. Every candidate sent is still certified (or a turn in
+place), so the guarantee holds.
 """
 
 from __future__ import annotations
@@ -109,7 +110,7 @@ def dodge_plans(a: jax.Array, p: FilterParams) -> jax.Array:
     return jnp.concatenate(plans, 0)
 
 
-def certify(a: jax.Array, ranges: jax.Array, p: FilterParams, threat=None, walls=None):
+def certify(a: jax.Array, ranges: jax.Array, p: FilterParams, threat=None, walls=None, hold=None):
     """The action to send for one robot: `a` (2,) if certified, else the first certified fallback.
 
     Fallbacks in order: half speed with the same turn, then a turn in place (speed 0), which keeps the
@@ -121,7 +122,10 @@ def certify(a: jax.Array, ranges: jax.Array, p: FilterParams, threat=None, walls
     threat: None, or (pose (3,), points (P, 2), velocities (P, 2)): the nearest obstacle point (P = 1) or
     every return (filter.dodge_rays) and the velocities of the bodies under them, for the dodge (module
     docstring). walls: with filter.dodge_bounce, where the predicted points turn back (`predicted_gap`).
-    Returns (action (2,), fallback index: 0 = `a`, 1 half speed, 2 the turn in place, 3 a dodge).
+    hold: with filter.dodge_hold, the steps left () of the hold after the last triggered dodge: while
+    > 0 the best candidate is sent whenever it scores better than the chosen action, triggered or not.
+    Returns (action (2,), fallback index: 0 = `a`, 1 half speed, 2 the turn in place, 3 a dodge, 4 a
+    dodge held on after its trigger).
     """
     n_rays = ranges.shape[0]
     away = jnp.argmin(ranges) * (2.0 * jnp.pi / n_rays) + jnp.pi  # bearing opposite the nearest return
@@ -149,5 +153,14 @@ def certify(a: jax.Array, ranges: jax.Array, p: FilterParams, threat=None, walls
     score = jnp.where(fine.at[0].set(True), score, -jnp.inf)  # (K,)
     best = jnp.argmax(score)  # ties keep the chosen action
     # only a body that moves triggers the dodge; the box only weighs where it goes
-    dodge = (gaps[0] < p.collision_dist + p.dodge_margin) & (score[best] > score[0])
-    return jnp.where(dodge, dodges[best], candidates[k]), jnp.where(dodge, 3, k)
+    triggered = gaps[0] < p.collision_dist + p.dodge_margin
+    better = score[best] > score[0]
+    held = better & ~triggered & (hold > 0) if hold is not None else False
+    dodge = triggered & better
+    return jnp.where(dodge | held, dodges[best], candidates[k]), jnp.where(dodge, 3, jnp.where(held, 4, k))
+
+
+def next_hold(hold: jax.Array, fallback: jax.Array, p: FilterParams) -> jax.Array:
+    """The hold's steps left after a step that sent `fallback` (any shape): dodge_hold after a triggered
+    dodge, one less otherwise (a held dodge does not renew it, so the robot returns to the policy)."""
+    return jnp.where(fallback == 3, p.dodge_hold, jnp.maximum(hold - 1, 0)).astype(jnp.int32)

@@ -75,6 +75,10 @@ class FilterParams:
     # near side turns back (its centre at arena_half - r: 2r inside, 0.3-0.5 m for the dynamic obstacles)
     dodge_bounce: bool = struct.field(pytree_node=False, default=False)
     bounce_inset: float = 0.4
+    # steps after a triggered dodge during which the dodge does not give way to the chosen action as soon
+    # as that passes clear: the best candidate is still sent while it scores better (fallback 4). The
+    # trigger alone hands back at the first step out of it, and the policy turns the robot back in
+    dodge_hold: int = struct.field(pytree_node=False, default=0)
     # --- prediction: scan (tracker.py) ---
     track_steps: int = struct.field(pytree_node=False, default=5)  # k: approach speeds over the last k steps
     track_deadband: float = 0.1  # m/s: slower approaches are the scan's sampling noise, taken as still
@@ -126,6 +130,9 @@ def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParam
     req(not p.dodge_bounce or p.prediction in ("oracle", "scan"), "dodge_bounce",
         "needs filter.prediction: oracle or scan (there is no dodge without it)")
     req(p.bounce_inset >= 0, "bounce_inset", "must be non-negative")
+    req(p.dodge_hold >= 0, "dodge_hold", "must be non-negative")
+    req(p.dodge_hold == 0 or p.prediction in ("oracle", "scan"), "dodge_hold",
+        "needs filter.prediction: oracle or scan (there is no dodge without it)")
     req(p.dodge_points >= 1, "dodge_points", "must be at least 1")
     req(p.track_steps >= 1, "track_steps", "must be at least 1")
     req(p.track_deadband >= 0, "track_deadband", "must be non-negative")

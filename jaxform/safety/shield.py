@@ -17,7 +17,7 @@ import jax.numpy as jnp
 from ..env.observation import neighbours, perceived_points
 from ..env.params import EnvParams
 from ..env.state import EnvState
-from .certify import certify
+from .certify import certify, next_hold
 from .nmpc import nmpc_filter_batch
 from . import tracker
 from .params import FilterParams
@@ -65,15 +65,24 @@ def oracle_ray_velocities(state: EnvState, obs: jax.Array, p: EnvParams) -> jax.
     return _moving_velocities(state, tracker.returns(obs, state.pose, p), p)
 
 
+def holds(fp: FilterParams) -> bool:
+    """Whether the filter carries the dodge's hold (filter.dodge_hold under the certified check)."""
+    return fp.dodge_hold > 0 and fp.mode == "certified" and fp.prediction != "none"
+
+
 def init_track(fp: FilterParams, p: EnvParams, state: EnvState, obs: jax.Array):
-    """The tracker's memory at an episode's start (its first velocities are 0, the paper's fixed points),
-    for observations (*B, N, D); None unless fp.prediction is "scan"."""
-    if fp.prediction != "scan" or fp.mode == "off":
-        return None
-    f = lambda o, x: tracker.remember(o, x, fp, p)  # noqa: E731
-    for _ in range(obs.ndim - 2):
-        f = jax.vmap(f)
-    return f(obs, state.pose)
+    """The filter's memory at an episode's start, for observations (*B, N, D): the tracker's (its first
+    velocities are 0, the paper's fixed points) with fp.prediction "scan", and the dodge's hold (no steps
+    left) with filter.dodge_hold; None with neither."""
+    track = None
+    if fp.prediction == "scan" and fp.mode != "off":
+        f = lambda o, x: tracker.remember(o, x, fp, p)  # noqa: E731
+        for _ in range(obs.ndim - 2):
+            f = jax.vmap(f)
+        track = f(obs, state.pose)
+    if holds(fp):
+        track = (tracker.Track(None, None) if track is None else track).replace(hold=jnp.zeros(obs.shape[:-1], jnp.int32))
+    return track
 
 
 def restart_track(fp: FilterParams, p: EnvParams, track, done: jax.Array, state: EnvState, obs: jax.Array):
@@ -94,22 +103,22 @@ def point_velocities(fp: FilterParams, p: EnvParams, state: EnvState, obs: jax.A
     then each lidar return's (`oracle_ray_velocities`, or the tracker's `ray_velocities`) for the dodge."""
     if fp.prediction == "none" or fp.mode == "off":
         return None, track
+    if (fp.prediction == "scan" or holds(fp)) and track is None:
+        raise ValueError(f"filter.prediction={fp.prediction!r} with dodge_hold={fp.dodge_hold} needs the filter's memory "
+                         "(the tracker's memory with prediction 'scan', the dodge's hold with dodge_hold): init_track(), "
+                         "then the track point_velocities() (and filter_actions) returned at the last step")
     if fp.prediction == "scan":
-        if track is None:
-            raise ValueError("filter.prediction='scan' needs the tracker's memory: init_track(), then the track "
-                             "point_velocities() returned at the last step")
         rays = fp.dodge_rays and fp.mode == "certified"
         f = lambda o, s, t: tracker.scan_velocities(o, s.pose, t, fp, p, rays)  # noqa: E731
-        in_axes = (0, 0, 0)
     elif fp.dodge_rays and fp.mode == "certified":  # each return's velocity after the three points, for the dodge
-        f = lambda o, s, t: (jnp.concatenate([oracle_velocities(s, o, p), oracle_ray_velocities(s, o, p)], -2), t)  # noqa: E731
-        in_axes = (0, 0, None)
+        f = lambda o, s, t: (jnp.concatenate([oracle_velocities(s, o, p), oracle_ray_velocities(s, o, p)], -2), None)  # noqa: E731
     else:
-        f = lambda o, s, t: (oracle_velocities(s, o, p), t)  # noqa: E731
-        in_axes = (0, 0, None)
+        f = lambda o, s, t: (oracle_velocities(s, o, p), None)  # noqa: E731
     for _ in range(obs.ndim - 2):
-        f = jax.vmap(f, in_axes)
-    return f(obs, state, track)
+        f = jax.vmap(f)
+    hold = None if track is None else track.hold
+    vel, new = f(obs, state, None if fp.prediction != "scan" else track.replace(hold=None))
+    return vel, (track if new is None else new.replace(hold=hold))  # the hold passes on; filter_actions moves it
 
 
 def dodge_threat(p: EnvParams, pose: jax.Array, obs: jax.Array, velocities: jax.Array):
@@ -127,15 +136,19 @@ def bounce_walls(fp: FilterParams, p: EnvParams):
     return p.arena_half - fp.bounce_inset if fp.dodge_bounce else None
 
 
-def filter_actions(fp: FilterParams, p: EnvParams, pose, obs, a_rl, warm, velocities=None):
+def filter_actions(fp: FilterParams, p: EnvParams, pose, obs, a_rl, warm, velocities=None, track=None):
     """The filter for a batch of environments: pose (*B, N, 3), obs (*B, N, D), a_rl (*B, N, 2),
     warm (*B, N, T, 2), with any leading batch dims B (none for one environment). All B x N robots
     are solved as one batch, so the gated solver can compact its exact solves across environments.
     velocities (*B, N, 3, 2) or (*B, N, 3 + R, 2): `point_velocities`, required when fp.prediction is not
-    "none"."""
+    "none". track: the memory point_velocities returned, required with filter.dodge_hold; then
+    info["track"] is that memory with the hold moved on, to carry to the next step."""
     if fp.mode != "off" and (fp.prediction == "none") != (velocities is None):
         raise ValueError(f"filter.prediction={fp.prediction!r} needs velocities from point_velocities() "
                          "exactly when it is not 'none'")
+    if holds(fp) and (track is None or track.hold is None):
+        raise ValueError("filter.dodge_hold needs the filter's memory: filter_actions(..., velocities, track) with the "
+                         "track point_velocities() returned")
     lead = pose.shape[:-1]  # (*B, N)
     flat = lambda v: v.reshape((-1,) + v.shape[len(lead):])  # noqa: E731
     pose, obs, a_rl, warm = flat(pose), flat(obs), flat(a_rl), flat(warm)
@@ -160,8 +173,15 @@ def filter_actions(fp: FilterParams, p: EnvParams, pose, obs, a_rl, warm, veloci
                     pose.reshape(-1, n, 3), obs.reshape((-1, n) + obs.shape[1:]), velocities.reshape((-1, n) + velocities.shape[1:]))
                 threat = jax.tree.map(lambda v: v.reshape((-1,) + v.shape[2:]), threat)  # (B N, ...)
                 walls = bounce_walls(fp, p)
-                a_safe, fallback = jax.vmap(lambda a, r, t: certify(a, r, fp, t, walls))(a_safe, obs[:, : p.n_rays], threat)
+                hold = flat(track.hold) if holds(fp) else None  # (B N,)
+                a_safe, fallback = jax.vmap(lambda a, r, t, h: certify(a, r, fp, t, walls, h), (0, 0, 0, None if hold is None else 0))(
+                    a_safe, obs[:, : p.n_rays], threat, hold)
             delta = jnp.abs(a_safe - a_rl)
             info = {**info, "fallback": fallback, "delta": delta, "changed": jnp.max(delta, -1) > fp.changed_tol}
+            if holds(fp):
+                info["hold"] = next_hold(hold, fallback, fp)
     unflat = lambda v: v.reshape(lead + v.shape[1:])  # noqa: E731
-    return unflat(a_safe), unflat(warm), jax.tree.map(unflat, info)
+    info = jax.tree.map(unflat, info)
+    if "hold" in info:
+        info["track"] = track.replace(hold=info.pop("hold"))
+    return unflat(a_safe), unflat(warm), info

@@ -54,6 +54,8 @@ class Track:
     # with dodge_rays under the certified check only (`ray_velocities`; None otherwise):
     poses: jax.Array | None = None  # (*B, N, k, 3) where each of those scans was taken
     ranges: jax.Array | None = None  # (*B, N, k, R) and their ranges, neighbours included (they hide what is behind them)
+    # with filter.dodge_hold (any prediction; shield.init_track): the dodge's hold, steps left per robot
+    hold: jax.Array | None = None  # (*B, N) int32
 
 
 def returns(obs: jax.Array, pose: jax.Array, p: EnvParams) -> jax.Array:
