@@ -52,11 +52,11 @@ SETTINGS = {  # FilterParams fields, as the --set overrides of VARIANTS
     # and the bodies predicted turning back off the arena's walls, as the dynamic obstacles do (filter.dodge_bounce)
     "rays_3s_box_turns_bounce": {**ORACLE_RAYS_3S, **BOX, **TURNS, **BOUNCE},
     "scan_rays_3s_box_turns_bounce": {**SCAN_RAYS_3S, **BOX, **TURNS, **BOUNCE},
-    # and each dodge held on for 1 or 2 s after its trigger, not handing back at once (filter.dodge_hold)
+    # and each dodge held on for 1 or 0.5 s after its trigger, not handing back at once (filter.dodge_hold)
     "rays_3s_box_turns_hold": {**ORACLE_RAYS_3S, **BOX, **TURNS, **HOLD},
     "scan_rays_3s_box_turns_hold": {**SCAN_RAYS_3S, **BOX, **TURNS, **HOLD},
-    "rays_3s_box_turns_hold20": {**ORACLE_RAYS_3S, **BOX, **TURNS, "dodge_hold": 20},
-    "scan_rays_3s_box_turns_hold20": {**SCAN_RAYS_3S, **BOX, **TURNS, "dodge_hold": 20},
+    "rays_3s_box_turns_hold5": {**ORACLE_RAYS_3S, **BOX, **TURNS, "dodge_hold": 5},
+    "scan_rays_3s_box_turns_hold5": {**SCAN_RAYS_3S, **BOX, **TURNS, "dodge_hold": 5},
 }
 VARIANTS = {name: filter_overrides(kw) for name, kw in SETTINGS.items()}
 DYNAMIC_CASES = ("3 dynamic", "4 dynamic")

@@ -243,7 +243,7 @@ def test_the_dodge_keeps_the_guarantee_and_cuts_the_hits():
     the dodge, on the oracle's velocities or on the robots' own scans (prediction scan), kept off the
     walls and turning before driving away or not, still no collision while moving and none with walls or
     robots, and far fewer robots driven into than without it, on the same episodes; also predicting
-    the bodies turning back off the walls (dodge_bounce)."""
+    the bodies turning back off the walls (dodge_bounce), and holding each dodge on (dodge_hold)."""
     p = env.EnvParams(n_robots=3, n_dynamic_min=4, n_dynamic_max=4, dynamic_speed_max=0.3, max_steps=200,
                       stuck_ends=False)
     go = jax.jit(run, static_argnums=(1, 2, 3, 4, 5))
@@ -257,7 +257,9 @@ def test_the_dodge_keeps_the_guarantee_and_cuts_the_hits():
                             ("scan_rays_walls", FilterParams(mode="certified", prediction="scan", dodge_box=True,
                                                              dodge_turns=(5, 10, 15, 20), **rays)),
                             ("scan_rays_walls_bounce", FilterParams(mode="certified", prediction="scan", dodge_box=True,
-                                                                    dodge_turns=(5, 10, 15, 20), dodge_bounce=True, **rays)))}
+                                                                    dodge_turns=(5, 10, 15, 20), dodge_bounce=True, **rays)),
+                            ("oracle_rays_walls_hold", FilterParams(mode="certified", prediction="oracle", dodge_box=True,
+                                                                    dodge_turns=(5, 10, 15, 20), dodge_hold=10, **rays)))}
     for name, o in out.items():
         assert not np.any(o["hit_while_moving"]), name
         assert not np.any(o["wall"] | o["robot"]), name
@@ -383,3 +385,58 @@ def test_the_dodge_sees_the_turn_back_in_closed_loop(state_factory):
         assert hit.any(), prediction
         hit, fallback, _ = dodge_scene(state_factory, fp.replace(dodge_bounce=True), pose=pose, dynamic=dynamic)
         assert not hit.any() and (fallback == 3).any(), prediction
+
+
+def test_the_dodge_holds_on_after_its_trigger():
+    """A body that will pass 0.36 m from a robot that stands still: outside the trigger (0.25 m), so the
+    dodge sends the chosen action; within a hold (filter.dodge_hold) it sends the best candidate instead
+    (fallback 4), unless the chosen action scores best. The hold is renewed only by a triggered dodge."""
+    from jaxform.safety.certify import certify, next_hold
+
+    fp = FilterParams(mode="certified", prediction="oracle", dodge_rays=True, dodge_steps=30, dodge_hold=10)
+    ranges, a, pose = jnp.full(40, 3.0), jnp.zeros(2), jnp.zeros(3)
+    threat = (pose, jnp.array([[1.0, 0.35]]), jnp.array([[-0.3, 0.0]]))
+    go = jax.jit(lambda h, t: certify(a, ranges, fp, t, None, h))
+    sent, k = go(0, threat)
+    assert int(k) == 0 and np.all(np.asarray(sent) == 0.0)
+    sent, k = go(3, threat)
+    assert int(k) == 4 and float(sent[0]) > 0.0  # drives off the body's path
+    still = (pose, threat[1], jnp.zeros((1, 2)))  # nothing moves: the chosen action scores as well as any
+    assert int(go(3, still)[1]) == 0
+    near = (pose, jnp.array([[1.0, 0.1]]), jnp.array([[-0.3, 0.0]]))  # a pass within the trigger
+    assert int(go(0, near)[1]) == 3 and int(go(3, near)[1]) == 3
+    np.testing.assert_array_equal(np.asarray(next_hold(jnp.array([0, 5, 1, 0, 7]), jnp.array([3, 4, 0, 1, 3]), fp)),
+                                  [10, 4, 0, 0, 10])
+
+
+def test_the_filter_memory_carries_the_hold(state_factory):
+    """filter.dodge_hold: init_track gives every robot a hold of 0 steps (with the oracle's velocities
+    too, where there is no tracker), point_velocities passes it on, filter_actions moves it on
+    (info['track']), restart_track clears it where an episode ended; without the memory, a clear error."""
+    from jaxform.safety.shield import restart_track
+
+    p = env.EnvParams(n_robots=3, n_dynamic_max=1, stuck_ends=False)
+    pose = ((0.0, 0.0, 0.0), (-1.0, 0.6, 0.0), (-1.0, -0.6, 0.0))
+    s = state_factory(p, pose, target=(-3.5, 3.5), dynamic=((0.7, 0.0, 0.2, -0.3, 0.0),))  # coming at robot 0
+    obs = observe(s, p, scan(s, p))[0]
+    for prediction in ("oracle", "scan"):
+        fp = FilterParams(mode="certified", prediction=prediction, dodge_rays=True, dodge_steps=30, dodge_hold=10)
+        track = init_track(fp, p, s, obs)
+        np.testing.assert_array_equal(np.asarray(track.hold), [0, 0, 0])
+        if prediction == "oracle":
+            assert track.hits is None
+        vel, track = point_velocities(fp, p, s, obs, track.replace(hold=jnp.array([0, 2, 0])))
+        np.testing.assert_array_equal(np.asarray(track.hold), [0, 2, 0])
+        _, _, info = filter_actions(fp, p, s.pose, obs, jnp.zeros((3, 2)), jnp.zeros((3, 20, 2)), vel, track)
+        fallback, hold = np.asarray(info["fallback"]), np.asarray(info["track"].hold)
+        np.testing.assert_array_equal(hold, np.where(fallback == 3, 10, np.maximum(np.array([0, 2, 0]) - 1, 0)))
+        if prediction == "oracle":
+            assert fallback[0] == 3 and hold[0] == 10  # robot 0 dodges the body coming at it
+        batch = jax.tree.map(lambda x: jnp.stack([x, x]), info["track"])  # (2, N)
+        fresh = restart_track(fp, p, batch, jnp.array([True, False]), jax.tree.map(lambda x: jnp.stack([x, x]), s),
+                              jnp.stack([obs, obs]))
+        np.testing.assert_array_equal(np.asarray(fresh.hold), [[0, 0, 0], hold])
+        with pytest.raises(ValueError, match="filter's memory"):
+            filter_actions(fp, p, s.pose, obs, jnp.zeros((3, 2)), jnp.zeros((3, 20, 2)), vel)
+    with pytest.raises(config.ConfigError, match="filter.dodge_hold: needs filter.prediction: oracle or scan"):
+        config.load_dict({"filter": {"dodge_hold": 5}})
