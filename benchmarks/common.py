@@ -53,7 +53,7 @@ BOX = dict(dodge_box=True)
 TURNS = dict(dodge_turns=(5, 10, 15, 20))
 TURNS_ALL = dict(dodge_turns=tuple(range(1, 21)))
 BOUNCE = dict(dodge_bounce=True)
-HOLD = dict(dodge_hold=10)  # a dodge held on for 1 s after its trigger
+HOLD = dict(dodge_hold=5)  # a dodge held on for 0.5 s after its trigger
 
 
 def filter_overrides(settings: dict) -> list:

@@ -56,7 +56,7 @@ PREDICTIONS = {"none": {}, "oracle": dict(prediction="oracle"), "scan": dict(pre
                # and the moving points predicted turning back off the arena's walls (filter.dodge_bounce)
                "oracle_rays_box_turns_bounce": {**ORACLE_RAYS_3S, **WALLS, **BOUNCE},
                "scan_rays_box_turns_bounce": {**SCAN_RAYS_3S, **WALLS, **BOUNCE},
-               # and each dodge held on for 1 s after its trigger (filter.dodge_hold)
+               # and each dodge held on for 0.5 s after its trigger (filter.dodge_hold)
                "oracle_rays_box_turns_hold": {**ORACLE_RAYS_3S, **WALLS, **HOLD},
                "scan_rays_box_turns_hold": {**SCAN_RAYS_3S, **WALLS, **HOLD}}
 PROPOSALS = ("still", "random", "adversarial")  # closed_loop's (jaxform.safety.closed_loop.proposals)

@@ -53,10 +53,10 @@ SETTINGS = {  # FilterParams fields, as the --set overrides of VARIANTS
     "rays_3s_box_turns_bounce": {**ORACLE_RAYS_3S, **BOX, **TURNS, **BOUNCE},
     "scan_rays_3s_box_turns_bounce": {**SCAN_RAYS_3S, **BOX, **TURNS, **BOUNCE},
     # and each dodge held on for 1 or 0.5 s after its trigger, not handing back at once (filter.dodge_hold)
-    "rays_3s_box_turns_hold": {**ORACLE_RAYS_3S, **BOX, **TURNS, **HOLD},
-    "scan_rays_3s_box_turns_hold": {**SCAN_RAYS_3S, **BOX, **TURNS, **HOLD},
-    "rays_3s_box_turns_hold5": {**ORACLE_RAYS_3S, **BOX, **TURNS, "dodge_hold": 5},
-    "scan_rays_3s_box_turns_hold5": {**SCAN_RAYS_3S, **BOX, **TURNS, "dodge_hold": 5},
+    "rays_3s_box_turns_hold": {**ORACLE_RAYS_3S, **BOX, **TURNS, "dodge_hold": 10},
+    "scan_rays_3s_box_turns_hold": {**SCAN_RAYS_3S, **BOX, **TURNS, "dodge_hold": 10},
+    "rays_3s_box_turns_hold5": {**ORACLE_RAYS_3S, **BOX, **TURNS, **HOLD},
+    "scan_rays_3s_box_turns_hold5": {**SCAN_RAYS_3S, **BOX, **TURNS, **HOLD},
 }
 VARIANTS = {name: filter_overrides(kw) for name, kw in SETTINGS.items()}
 DYNAMIC_CASES = ("3 dynamic", "4 dynamic")
