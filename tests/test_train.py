@@ -397,3 +397,25 @@ def test_gated_filter_compiles_in_training_and_logs_its_overflow():
     # A 20 m gate engages every robot: 24 robots, 8 slots (the minimum), so exactly 2/3 of them overflow.
     assert float(m["filter_overflow"][0]) == pytest.approx(2 / 3)
     assert np.all(np.isfinite(np.asarray(ts.warm)))
+
+
+def test_training_carries_the_dodges_hold():
+    """filter.dodge_hold in training: the hold lives in the TrainState's filter memory (with the oracle's
+    velocities, where there is no tracker), the iteration moves it on, and the TrainState keeps its
+    structure (what a checkpoint saves and a resume restores into)."""
+    s = config.load_dict({"env": {"max_steps": 30, "n_dynamic_min": 4, "n_dynamic_max": 4},
+                          "filter": {"mode": "certified", "prediction": "oracle", "dodge_rays": True, "dodge_steps": 30,
+                                     "dodge_hold": 5, "iterations": 2},
+                          "agent": {"batch_size": 8, "actor_hidden": [32, 32], "critic_hidden": 16, "critic_mlp": [32, 32]},
+                          "train": {"envs": 8, "iterations": 4, "segment": 2, "warmup": 8, "buffer_size": 64}})
+    ts = train.init_seeds(s)
+    assert ts.track.hits is None and ts.track.hold.shape == (1, 8, s["env"].n_robots)
+    step = jax.jit(jax.vmap(train.make_iteration(s)))
+    holds = []
+    for _ in range(30):
+        ts, _ = step(ts, None)
+        holds.append(np.asarray(ts.track.hold))
+    holds = np.stack(holds)  # (30, 1, 8, N)
+    assert holds.min() >= 0 and holds.max() == 5  # random actions among 4 dynamic obstacles trigger dodges
+    assert np.any((holds[1:] > 0) & (holds[1:] < 5))  # and the hold counts down
+    assert jax.tree.structure(ts) == jax.tree.structure(train.init_seeds(s))
