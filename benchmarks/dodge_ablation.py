@@ -57,6 +57,9 @@ SETTINGS = {  # FilterParams fields, as the --set overrides of VARIANTS
     "scan_rays_3s_box_turns_hold": {**SCAN_RAYS_3S, **BOX, **TURNS, "dodge_hold": 10},
     "rays_3s_box_turns_hold5": {**ORACLE_RAYS_3S, **BOX, **TURNS, **HOLD},
     "scan_rays_3s_box_turns_hold5": {**SCAN_RAYS_3S, **BOX, **TURNS, **HOLD},
+    # both: held on, and the bodies' turn back predicted
+    "rays_3s_box_turns_hold5_bounce": {**ORACLE_RAYS_3S, **BOX, **TURNS, **HOLD, **BOUNCE},
+    "scan_rays_3s_box_turns_hold5_bounce": {**SCAN_RAYS_3S, **BOX, **TURNS, **HOLD, **BOUNCE},
 }
 VARIANTS = {name: filter_overrides(kw) for name, kw in SETTINGS.items()}
 DYNAMIC_CASES = ("3 dynamic", "4 dynamic")
