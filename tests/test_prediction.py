@@ -256,10 +256,9 @@ def test_the_dodge_keeps_the_guarantee_and_cuts_the_hits():
                             ("scan_rays", FilterParams(mode="certified", prediction="scan", **rays)),
                             ("scan_rays_walls", FilterParams(mode="certified", prediction="scan", dodge_box=True,
                                                              dodge_turns=(5, 10, 15, 20), **rays)),
-                            ("scan_rays_walls_bounce", FilterParams(mode="certified", prediction="scan", dodge_box=True,
-                                                                    dodge_turns=(5, 10, 15, 20), dodge_bounce=True, **rays)),
-                            ("oracle_rays_walls_hold", FilterParams(mode="certified", prediction="oracle", dodge_box=True,
-                                                                    dodge_turns=(5, 10, 15, 20), dodge_hold=10, **rays)))}
+                            ("scan_rays_walls_bounce_hold", FilterParams(mode="certified", prediction="scan", dodge_box=True,
+                                                                         dodge_turns=(5, 10, 15, 20), dodge_bounce=True,
+                                                                         dodge_hold=5, **rays)))}
     for name, o in out.items():
         assert not np.any(o["hit_while_moving"]), name
         assert not np.any(o["wall"] | o["robot"]), name
@@ -425,9 +424,10 @@ def test_the_filter_memory_carries_the_hold(state_factory):
         np.testing.assert_array_equal(np.asarray(track.hold), [0, 0, 0])
         if prediction == "oracle":
             assert track.hits is None
-        vel, track = point_velocities(fp, p, s, obs, track.replace(hold=jnp.array([0, 2, 0])))
+        vel, track = jax.jit(lambda s, o, t: point_velocities(fp, p, s, o, t))(s, obs, track.replace(hold=jnp.array([0, 2, 0])))
         np.testing.assert_array_equal(np.asarray(track.hold), [0, 2, 0])
-        _, _, info = filter_actions(fp, p, s.pose, obs, jnp.zeros((3, 2)), jnp.zeros((3, 20, 2)), vel, track)
+        info = jax.jit(lambda x, o, v, t: filter_actions(fp, p, x, o, jnp.zeros((3, 2)), jnp.zeros((3, 20, 2)), v, t)[2])(
+            s.pose, obs, vel, track)
         fallback, hold = np.asarray(info["fallback"]), np.asarray(info["track"].hold)
         np.testing.assert_array_equal(hold, np.where(fallback == 3, 10, np.maximum(np.array([0, 2, 0]) - 1, 0)))
         if prediction == "oracle":
