@@ -85,10 +85,11 @@ def classify(tr: dict, arena_half: float, dt: float = 0.1) -> list:
         surface = np.where(tr["dyn_mask"][e, t], np.linalg.norm(tr["pose"][e, t, i, None, :2] - tr["dyn_pos"][e, t], axis=-1)
                            - tr["dyn_r"][e, t], np.inf)  # (M,) from the robot's centre; inactive slots never
         j = int(np.argmin(surface))  # by the obstacle nearest to it
+        others = np.delete(surface, j)  # (M - 1,)
         moved = np.linalg.norm(np.diff(tr["pose"][e, : t + 1, i, :2], axis=0), axis=-1) > 1e-3  # (t,) its centre moved
-        window = tr["fallback"][e, max(0, t - LOOK): t + 1, i]  # its fallbacks over the last LOOK steps
-        dodges = np.where(window >= 3)[0]  # 3 a dodge, 4 one held on (filter.dodge_hold)
         lo = max(0, t - LOOK)
+        window = tr["fallback"][e, lo: t + 1, i]  # its fallbacks over the last LOOK steps
+        dodges = np.where(window >= 3)[0]  # 3 a dodge, 4 one held on (filter.dodge_hold)
         wall = arena_half - np.max(np.abs(tr["pose"][e, : t + 1, i, :2]), -1)  # (t + 1,)
         closer = np.where((np.diff(wall) < -1e-3) & (wall[1:] < WALL_NEAR + 0.05))[0]
         vel = tr["dyn_vel"][e, lo: t + 1, j]
@@ -101,7 +102,7 @@ def classify(tr: dict, arena_half: float, dt: float = 0.1) -> list:
                # the mean error of the velocities the dodge was given on this body's returns (m/s)
                "vel_err_mps": round(float(tr["vel_err"][e, lo: t + 1, i, j].sum()
                                           / max(tr["given"][e, lo: t + 1, i, j].sum(), 1)), 3),
-               "dodged": bool(np.any(tr["fallback"][e, lo: t + 1, i] >= 3)),
+               "dodged": bool(dodges.size),
                # how long its centre had stood still (stopped, or turning in place) when hit
                "still_s": round(float((np.argmax(moved[::-1]) if moved.any() else t) * dt), 2),
                # how long before the hit its first dodge in the window came; None: no dodge
@@ -111,7 +112,7 @@ def classify(tr: dict, arena_half: float, dt: float = 0.1) -> list:
                "dodge_share": round(float(np.mean(window >= 3)), 3),
                "back_to_policy": int(np.sum((window[:-1] >= 3) & (window[1:] <= 1))),
                # the nearest other obstacle's surface from its centre at the hit (m); None: no other
-               "other_m": round(float(np.min(np.delete(surface, j))), 3) if np.isfinite(np.delete(surface, j)).any() else None}
+               "other_m": round(float(np.min(others)), 3) if np.isfinite(others).any() else None}
         rec["class"] = ("wall" if rec["wall_m"] < WALL_NEAR else "bounce" if rec["bounce"] else
                         "unseen" if rec["given_share"] < 0.5 else "caught")
         out.append(rec)

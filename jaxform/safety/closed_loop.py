@@ -14,10 +14,10 @@ import jax.numpy as jnp
 
 from .. import env
 from ..env.observation import column, perceived_points
-from .certify import certify, next_hold
+from .certify import certify
 from .params import FilterParams
 from .tracker import returns as tracker_returns
-from .shield import bounce_walls, dodge_threat, holds, init_track, oracle_ray_velocities, oracle_velocities, point_velocities, restart_track
+from .shield import certify_dodge, dodge_threat, holds, init_track, oracle_ray_velocities, oracle_velocities, point_velocities, restart_track
 
 
 def proposals(kind: str, p: env.EnvParams):
@@ -51,11 +51,9 @@ def run(key, p: env.EnvParams, fp: FilterParams, kind: str, n_envs: int, n_steps
         vel, track = point_velocities(fp, p, state, obs, track)
         if certified and vel is not None:  # with the dodge
             threat = dodge_threat(p, state.pose, obs, vel)
-            walls, hold = bounce_walls(fp, p), track.hold if holds(fp) else None
-            a, fallback = jax.vmap(lambda ai, r, t, h: certify(ai, r, fp, t, walls, h), (0, 0, 0, None if hold is None else 0))(
-                a, obs[:, : p.n_rays], threat, hold)
+            a, _, hold = certify_dodge(fp, p, a, obs[:, : p.n_rays], threat, track.hold if holds(fp) else None)
             if hold is not None:
-                track = track.replace(hold=next_hold(hold, fallback, fp))
+                track = track.replace(hold=hold)
         elif certified:
             a, _ = jax.vmap(lambda ai, r: certify(ai, r, fp))(a, obs[:, : p.n_rays])
         obs2, state2, _, term, trunc, info = env.step(k_s, state, a, p)

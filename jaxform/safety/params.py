@@ -123,16 +123,13 @@ def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParam
     req(p.dodge_margin >= 0, "dodge_margin", "must be non-negative")
     req(not p.dodge_rays or p.prediction in ("oracle", "scan"), "dodge_rays",
         "needs filter.prediction: oracle or scan (the velocities of the bodies under the returns)")
-    req(not p.dodge_box or p.prediction in ("oracle", "scan"), "dodge_box",
-        "needs filter.prediction: oracle or scan (there is no dodge without it)")
+    for key in ("dodge_box", "dodge_bounce", "dodge_hold"):  # settings of the dodge alone
+        req(not getattr(p, key) or p.prediction in ("oracle", "scan"), key,
+            "needs filter.prediction: oracle or scan (there is no dodge without it)")
     req(all(isinstance(m, int) and 1 <= m < p.dodge_steps for m in p.dodge_turns), "dodge_turns",
         "each must be an integer in 1..dodge_steps - 1")
-    req(not p.dodge_bounce or p.prediction in ("oracle", "scan"), "dodge_bounce",
-        "needs filter.prediction: oracle or scan (there is no dodge without it)")
     req(p.bounce_inset >= 0, "bounce_inset", "must be non-negative")
     req(p.dodge_hold >= 0, "dodge_hold", "must be non-negative")
-    req(p.dodge_hold == 0 or p.prediction in ("oracle", "scan"), "dodge_hold",
-        "needs filter.prediction: oracle or scan (there is no dodge without it)")
     req(p.dodge_points >= 1, "dodge_points", "must be at least 1")
     req(p.track_steps >= 1, "track_steps", "must be at least 1")
     req(p.track_deadband >= 0, "track_deadband", "must be non-negative")

@@ -136,6 +136,16 @@ def bounce_walls(fp: FilterParams, p: EnvParams):
     return p.arena_half - fp.bounce_inset if fp.dodge_bounce else None
 
 
+def certify_dodge(fp: FilterParams, p: EnvParams, a, ranges, threat, hold=None):
+    """The certified check with the dodge for a batch of robots (K,): a (K, 2), ranges (K, R), threat
+    (`dodge_threat`'s, batched), hold (K,) with filter.dodge_hold. Returns (actions (K, 2), fallback (K,),
+    the hold after this step (K,), or None without one)."""
+    walls = bounce_walls(fp, p)
+    a, fallback = jax.vmap(lambda ai, r, t, h: certify(ai, r, fp, t, walls, h), (0, 0, 0, None if hold is None else 0))(
+        a, ranges, threat, hold)
+    return a, fallback, None if hold is None else next_hold(hold, fallback, fp)
+
+
 def filter_actions(fp: FilterParams, p: EnvParams, pose, obs, a_rl, warm, velocities=None, track=None):
     """The filter for a batch of environments: pose (*B, N, 3), obs (*B, N, D), a_rl (*B, N, 2),
     warm (*B, N, T, 2), with any leading batch dims B (none for one environment). All B x N robots
@@ -150,6 +160,7 @@ def filter_actions(fp: FilterParams, p: EnvParams, pose, obs, a_rl, warm, veloci
         raise ValueError("filter.dodge_hold needs the filter's memory: filter_actions(..., velocities, track) with the "
                          "track point_velocities() returned")
     lead = pose.shape[:-1]  # (*B, N)
+    hold = None  # the dodge's hold after this step, with filter.dodge_hold
     flat = lambda v: v.reshape((-1,) + v.shape[len(lead):])  # noqa: E731
     pose, obs, a_rl, warm = flat(pose), flat(obs), flat(a_rl), flat(warm)
     velocities = None if velocities is None else flat(velocities)
@@ -172,16 +183,12 @@ def filter_actions(fp: FilterParams, p: EnvParams, pose, obs, a_rl, warm, veloci
                 threat = jax.vmap(lambda x, o, v: dodge_threat(p, x, o, v))(
                     pose.reshape(-1, n, 3), obs.reshape((-1, n) + obs.shape[1:]), velocities.reshape((-1, n) + velocities.shape[1:]))
                 threat = jax.tree.map(lambda v: v.reshape((-1,) + v.shape[2:]), threat)  # (B N, ...)
-                walls = bounce_walls(fp, p)
-                hold = flat(track.hold) if holds(fp) else None  # (B N,)
-                a_safe, fallback = jax.vmap(lambda a, r, t, h: certify(a, r, fp, t, walls, h), (0, 0, 0, None if hold is None else 0))(
-                    a_safe, obs[:, : p.n_rays], threat, hold)
+                a_safe, fallback, hold = certify_dodge(fp, p, a_safe, obs[:, : p.n_rays], threat,
+                                                       flat(track.hold) if holds(fp) else None)  # hold (B N,)
             delta = jnp.abs(a_safe - a_rl)
             info = {**info, "fallback": fallback, "delta": delta, "changed": jnp.max(delta, -1) > fp.changed_tol}
-            if holds(fp):
-                info["hold"] = next_hold(hold, fallback, fp)
     unflat = lambda v: v.reshape(lead + v.shape[1:])  # noqa: E731
     info = jax.tree.map(unflat, info)
-    if "hold" in info:
-        info["track"] = track.replace(hold=info.pop("hold"))
+    if hold is not None:
+        info["track"] = track.replace(hold=unflat(hold))
     return unflat(a_safe), unflat(warm), info
