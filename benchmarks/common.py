@@ -46,7 +46,8 @@ def filter_variant(spec: str, base=None):
 # The dodge settings that dodge.py (as FilterParams fields) and dodge_ablation.py (as --set overrides,
 # `filter_overrides`) compare (docs/safety.md): every moving return over 3 s, on the oracle's velocities
 # or on the robot's own scans (k = 10); kept off the walls, turns before driving away (of 4 lengths or
-# every length up to 2 s), the points predicted turning back off the arena's walls, and the dodge held on.
+# every length up to 2 s), the points predicted turning back off the arena's walls, and the dodge held on
+# (for a time, or until the chosen action passes clear).
 ORACLE_RAYS_3S = dict(prediction="oracle", dodge_rays=True, dodge_steps=30)
 SCAN_RAYS_3S = dict(prediction="scan", dodge_rays=True, dodge_steps=30, track_steps=10)
 BOX = dict(dodge_box=True)
@@ -54,6 +55,7 @@ TURNS = dict(dodge_turns=(5, 10, 15, 20))
 TURNS_ALL = dict(dodge_turns=tuple(range(1, 21)))
 BOUNCE = dict(dodge_bounce=True)
 HOLD = dict(dodge_hold=5)  # a dodge held on for 0.5 s after its trigger
+RELEASE = dict(dodge_release=0.25)  # held only while the chosen action passes within 0.5 m of a moving point
 
 
 def filter_overrides(settings: dict) -> list:

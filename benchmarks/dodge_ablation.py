@@ -18,8 +18,8 @@ import sys
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from common import (BOUNCE, BOX, HOLD, ORACLE_RAYS_3S, SCAN_RAYS_3S, TURNS, TURNS_ALL, filter_overrides,  # noqa: E402
-                    parse_seeds, write_results)
+from common import (BOUNCE, BOX, HOLD, ORACLE_RAYS_3S, RELEASE, SCAN_RAYS_3S, TURNS, TURNS_ALL,  # noqa: E402
+                    filter_overrides, parse_seeds, write_results)
 
 ORACLE = dict(prediction="oracle")
 RAYS = {**ORACLE, "dodge_rays": True}
@@ -60,6 +60,10 @@ SETTINGS = {  # FilterParams fields, as the --set overrides of VARIANTS
     # both: held on, and the bodies' turn back predicted
     "rays_3s_box_turns_hold5_bounce": {**ORACLE_RAYS_3S, **BOX, **TURNS, **HOLD, **BOUNCE},
     "scan_rays_3s_box_turns_hold5_bounce": {**SCAN_RAYS_3S, **BOX, **TURNS, **HOLD, **BOUNCE},
+    # held on for up to 1 or 2 s, but only while the chosen action passes within 0.25 + 0.25 m of a moving
+    # point (filter.dodge_release): back to the policy once it is clear
+    **{f"{base}_hold{h}_release": {**kw, **BOX, **TURNS, "dodge_hold": h, **RELEASE}
+       for base, kw in (("rays_3s_box_turns", ORACLE_RAYS_3S), ("scan_rays_3s_box_turns", SCAN_RAYS_3S)) for h in (10, 20)},
 }
 VARIANTS = {name: filter_overrides(kw) for name, kw in SETTINGS.items()}
 DYNAMIC_CASES = ("3 dynamic", "4 dynamic")

@@ -406,6 +406,12 @@ def test_the_dodge_holds_on_after_its_trigger():
     assert int(go(0, near)[1]) == 3 and int(go(3, near)[1]) == 3
     np.testing.assert_array_equal(np.asarray(next_hold(jnp.array([0, 5, 1, 0, 7]), jnp.array([3, 4, 0, 1, 3]), fp)),
                                   [10, 4, 0, 0, 10])
+    # dodge_release: a hold acts only within the trigger (0.25 m) + release of the chosen action's pass (0.35 m)
+    for release, kind in ((0.2, 4), (0.05, 0)):
+        fr = fp.replace(dodge_release=release)
+        assert int(jax.jit(lambda t: certify(a, ranges, fr, t, None, 3)[1])(threat)) == kind, release
+    with pytest.raises(config.ConfigError, match="filter.dodge_release: needs filter.dodge_hold"):
+        config.load_dict({"filter": {"prediction": "oracle", "dodge_release": 0.2}})
 
 
 def test_the_filter_memory_carries_the_hold(state_factory):

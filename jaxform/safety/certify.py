@@ -22,7 +22,8 @@ scored by its smallest predicted distance to those points that move, at constant
 dodge_bounce, turning back off the arena's walls; with dodge_box, also by how far it leaves the state
 box). When the chosen action passes closer than collision_dist + dodge_margin to a moving point, the
 certified candidate with the best score is sent instead; with dodge_hold, also for that many steps after,
-while it scores better than the chosen action. Every candidate sent is still certified (or a turn in
+while it scores better than the chosen action (with dodge_release, and the chosen action's pass is still
+within dodge_release of the trigger). Every candidate sent is still certified (or a turn in
 place), so the guarantee holds.
 """
 
@@ -123,7 +124,8 @@ def certify(a: jax.Array, ranges: jax.Array, p: FilterParams, threat=None, walls
     every return (filter.dodge_rays) and the velocities of the bodies under them, for the dodge (module
     docstring). walls: with filter.dodge_bounce, where the predicted points turn back (`predicted_gap`).
     hold: with filter.dodge_hold, the steps left () of the hold after the last triggered dodge: while
-    > 0 the best candidate is sent whenever it scores better than the chosen action, triggered or not.
+    > 0 the best candidate is sent whenever it scores better than the chosen action, triggered or not
+    (with dodge_release, only while the chosen action passes within the trigger + dodge_release).
     Returns (action (2,), fallback index: 0 = `a`, 1 half speed, 2 the turn in place, 3 a dodge, 4 a
     dodge held on after its trigger).
     """
@@ -156,6 +158,8 @@ def certify(a: jax.Array, ranges: jax.Array, p: FilterParams, threat=None, walls
     triggered = gaps[0] < p.collision_dist + p.dodge_margin
     better = score[best] > score[0]
     held = better & ~triggered & (hold > 0) if hold is not None else False
+    if hold is not None and p.dodge_release > 0:  # the hold ends once the chosen action passes clear by the release
+        held = held & (gaps[0] < p.collision_dist + p.dodge_margin + p.dodge_release)
     dodge = triggered & better
     return jnp.where(dodge | held, dodges[best], candidates[k]), jnp.where(dodge, 3, jnp.where(held, 4, k))
 

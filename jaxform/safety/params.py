@@ -79,6 +79,10 @@ class FilterParams:
     # as that passes clear: the best candidate is still sent while it scores better (fallback 4). The
     # trigger alone hands back at the first step out of it, and the policy turns the robot back in
     dodge_hold: int = struct.field(pytree_node=False, default=0)
+    # m beyond the trigger: with dodge_hold, a held dodge is sent only while the chosen action still passes
+    # within collision_dist + dodge_margin + dodge_release of a moving point (a hysteresis band), so the robot
+    # goes back to the policy as soon as it is clear, not after the hold's steps; 0: the hold acts on any pass
+    dodge_release: float = 0.0
     # --- prediction: scan (tracker.py) ---
     track_steps: int = struct.field(pytree_node=False, default=5)  # k: approach speeds over the last k steps
     track_deadband: float = 0.1  # m/s: slower approaches are the scan's sampling noise, taken as still
@@ -130,6 +134,8 @@ def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParam
         "each must be an integer in 1..dodge_steps - 1")
     req(p.bounce_inset >= 0, "bounce_inset", "must be non-negative")
     req(p.dodge_hold >= 0, "dodge_hold", "must be non-negative")
+    req(p.dodge_release >= 0, "dodge_release", "must be non-negative")
+    req(p.dodge_release == 0 or p.dodge_hold > 0, "dodge_release", "needs filter.dodge_hold (it ends a hold early)")
     req(p.dodge_points >= 1, "dodge_points", "must be at least 1")
     req(p.track_steps >= 1, "track_steps", "must be at least 1")
     req(p.track_deadband >= 0, "track_deadband", "must be non-negative")
