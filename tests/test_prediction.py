@@ -243,7 +243,8 @@ def test_the_dodge_keeps_the_guarantee_and_cuts_the_hits():
     the dodge, on the oracle's velocities or on the robots' own scans (prediction scan), kept off the
     walls and turning before driving away or not, still no collision while moving and none with walls or
     robots, and far fewer robots driven into than without it, on the same episodes; also predicting
-    the bodies turning back off the walls (dodge_bounce), and holding each dodge on (dodge_hold)."""
+    the bodies turning back off the walls (dodge_bounce), and holding each dodge on while the chosen action
+    passes near (dodge_hold, dodge_release)."""
     p = env.EnvParams(n_robots=3, n_dynamic_min=4, n_dynamic_max=4, dynamic_speed_max=0.3, max_steps=200,
                       stuck_ends=False)
     go = jax.jit(run, static_argnums=(1, 2, 3, 4, 5))
@@ -258,7 +259,7 @@ def test_the_dodge_keeps_the_guarantee_and_cuts_the_hits():
                                                              dodge_turns=(5, 10, 15, 20), **rays)),
                             ("scan_rays_walls_bounce_hold", FilterParams(mode="certified", prediction="scan", dodge_box=True,
                                                                          dodge_turns=(5, 10, 15, 20), dodge_bounce=True,
-                                                                         dodge_hold=5, **rays)))}
+                                                                         dodge_hold=10, dodge_release=0.25, **rays)))}
     for name, o in out.items():
         assert not np.any(o["hit_while_moving"]), name
         assert not np.any(o["wall"] | o["robot"]), name
