@@ -2,7 +2,7 @@
 and their mean ± (population) sd, from the evaluation JSONs.
 
     python benchmarks/case_summary.py RUN [RUN ...] --protocol more_obstacles [--filter certified]
-        [--agent-seeds 0,1,2] [--set filter.prediction=oracle ...] [--name NAME]
+        [--agent-seeds 0,1,2] [--overlay configs/dodge_scan.yaml] [--set filter.prediction=oracle ...] [--name NAME]
 
 For protocols with several cases (configs, more_obstacles, generalisation), where
 benchmarks/eval_summary.py covers the table sims only. Reads `RUN/eval/<protocol>_<filter>[_seedS][_<override>...].json`
@@ -53,10 +53,15 @@ def main(argv=None):
     ap.add_argument("--agent-seeds", default="0", metavar="S,S,...")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="read the evaluations run with these --set overrides")
+    ap.add_argument("--overlay", action="append", default=[], metavar="FILE",
+                    help="read the evaluations run with these --overlay files (before the --set overrides)")
     ap.add_argument("--name", default="case_summary")
     args = ap.parse_args(argv)
     seeds = parse_seeds(args.agent_seeds)
-    records = [summarise(r, args.protocol, args.filter, seeds, args.set) for r in args.runs]
+    from jaxform.config import overlay_tag
+
+    tags = [overlay_tag(path) for path in args.overlay] + args.set  # as jaxform.evaluate names its files
+    records = [summarise(r, args.protocol, args.filter, seeds, tags) for r in args.runs]
     print("| run | case | " + " | ".join(f"{k}, seeds {args.agent_seeds}" for k in KEYS) + " |\n|---|---|" + "---|" * len(KEYS))
     for rec in records:
         for case, c in rec["cases"].items():

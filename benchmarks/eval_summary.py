@@ -17,6 +17,7 @@ one more per run with the mean ± (population) standard deviation over those see
 
 `--set SECTION.KEY=VALUE` reads the evaluations run with those overrides instead (`jaxform.evaluate ...
 --set filter.solver=exact` writes `..._FILTER[_seedS]_filter.solver=exact.json`), in the order given there.
+`--overlay FILE` likewise reads those run with `jaxform.evaluate ... --overlay FILE` (`..._FILTER_dodge_scan.json`).
 """
 
 from __future__ import annotations
@@ -102,15 +103,20 @@ def main(argv=None):
                     help="the trained seeds whose evaluations to read (default 0); more than one adds a mean ± sd row")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="read the evaluations run with these --set overrides")
+    ap.add_argument("--overlay", action="append", default=[], metavar="FILE",
+                    help="read the evaluations run with these --overlay files (before the --set overrides)")
     args = ap.parse_args(argv)
     missing = [r for r in args.runs if not os.path.exists(os.path.join(r, "config.yaml"))]
     if missing:
         raise SystemExit(f"not a training run (no config.yaml): {', '.join(missing)}")
     seeds = parse_seeds(args.agent_seeds)
+    from jaxform.config import overlay_tag
+
+    tags = [overlay_tag(path) for path in args.overlay] + args.set  # as jaxform.evaluate names its files
     print("| " + " | ".join(HEADER) + " |\n|" + "---|" * len(HEADER))
     records, spreads = [], []
     for run in args.runs:
-        recs = [summarise(run, args.filter, s, args.set) for s in seeds]
+        recs = [summarise(run, args.filter, s, tags) for s in seeds]
         for rec in recs:
             print(markdown_row(rec, rec["run"] if len(seeds) == 1 else f"{rec['run']}, seed {rec['agent_seed']}"))
         if len(seeds) > 1:

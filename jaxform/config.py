@@ -8,6 +8,8 @@ use the same checks. Errors name the key and the reason.
 from __future__ import annotations
 
 import dataclasses
+import json
+import os
 import re
 from typing import Any, Callable, Dict, Tuple, Type
 
@@ -117,7 +119,7 @@ def load_dict(raw: Dict[str, Any], overrides=()) -> Dict[str, Any]:
     return out
 
 
-def load(path: str, overrides=()) -> Dict[str, Any]:
+def _read(path: str) -> Dict[str, Any]:
     with open(path) as f:
         try:
             raw = yaml_load(f) or {}
@@ -125,7 +127,28 @@ def load(path: str, overrides=()) -> Dict[str, Any]:
             raise ConfigError(path, f"not valid YAML: {e}") from None
     if not isinstance(raw, dict):
         raise ConfigError(path, "a config file must be a mapping of sections")
-    return load_dict(raw, overrides)
+    return raw
+
+
+def load(path: str, overrides=()) -> Dict[str, Any]:
+    return load_dict(_read(path), overrides)
+
+
+def overlay(path: str) -> list:
+    """A config file (some sections, some keys) as 'section.key=value' overrides, for `--overlay`: a named
+    set of keys to lay over a run's or a config's, such as configs/dodge_scan.yaml. Checked like `--set`
+    when loaded."""
+    out = []
+    for section, values in _read(path).items():
+        if not isinstance(values, dict):
+            raise ConfigError(f"{path}: {section}", f"expected a mapping of keys, got {values!r}")
+        out += [f"{section}.{k}={json.dumps(v)}" for k, v in values.items()]  # JSON is YAML: parse_override reads it back
+    return out
+
+
+def overlay_tag(path: str) -> str:
+    """What an overlay adds to an evaluation's file names: its file's name without the extension."""
+    return os.path.splitext(os.path.basename(path))[0]
 
 
 def to_dict(sections: Dict[str, Any]) -> Dict[str, Any]:

@@ -306,10 +306,14 @@ def policy_and_sections(run: str, config: Optional[str] = None, overrides=(), ch
 def evaluate_run(run: str, protocol: str = "goal", episodes: Optional[int] = None, seed: int = 0,
                  filter_mode: Optional[str] = None, steps: Optional[int] = None, config: Optional[str] = None,
                  overrides=(), render: int = 0, write: bool = True, checkpoint: Optional[int] = None,
-                 agent_seed: int = 0) -> dict:
+                 agent_seed: int = 0, overlays=()) -> dict:
     """`protocol` on a run's actor (trained seed `agent_seed`) or a controller; writes
-    RUN/eval/<protocol>_<filter>[_it<checkpoint>][_seed<agent_seed>][_<override>...].json and .md.
-    Seed 0 has no `_seed` part, so a one-seed run's files keep their names."""
+    RUN/eval/<protocol>_<filter>[_it<checkpoint>][_seed<agent_seed>][_<overlay>...][_<override>...].json
+    and .md. Seed 0 has no `_seed` part, so a one-seed run's files keep their names. overlays: config files
+    (`config.overlay`) laid over the run's config before the overrides, named in the files by their stem."""
+    given = list(overrides)
+    laid = [{"file": path, "overrides": cfg_mod.overlay(path)} for path in overlays]  # what each file held, kept
+    overrides = [o for lay in laid for o in lay["overrides"]] + given
     act, sections, out = policy_and_sections(run, config, overrides, checkpoint, agent_seed)
     fp = sections["filter"]
     if filter_mode:
@@ -321,9 +325,9 @@ def evaluate_run(run: str, protocol: str = "goal", episodes: Optional[int] = Non
     res["agent"] = run
     res["checkpoint"] = checkpoint
     res["agent_seed"] = agent_seed
-    res["overrides"] = list(overrides)
+    res["overlays"], res["overrides"] = laid, given
     # A run's results with overrides must not replace its plain ones; a controller's --set is its config.
-    tagged = () if run in CONTROLLERS else overrides
+    tagged = () if run in CONTROLLERS else [cfg_mod.overlay_tag(path) for path in overlays] + given
     if write:
         d = os.path.join(out, "eval")
         os.makedirs(d, exist_ok=True)
@@ -366,6 +370,9 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="the config of dmpc/heuristic; for a run, an override of its env, filter or train "
                          "section, appended to the output file names")
+    ap.add_argument("--overlay", action="append", default=[], metavar="FILE",
+                    help="a config file of keys to lay over the run's (or --config's), before --set; its name is "
+                         "appended to the output file names (configs/dodge_scan.yaml: _dodge_scan)")
     ap.add_argument("--render", type=int, default=0, metavar="K", help="GIFs of the first K episodes of each case")
     ap.add_argument("--checkpoint", type=int, default=None, metavar="ITER", help="a run's checkpoint (default: latest)")
     args = ap.parse_args(argv)
@@ -374,7 +381,8 @@ def main(argv=None) -> int:
         return 2
     try:
         res = evaluate_run(args.run, args.protocol, args.episodes, args.seed, args.filter, args.steps, args.config,
-                           args.set, args.render, checkpoint=args.checkpoint, agent_seed=args.agent_seed)
+                           args.set, args.render, checkpoint=args.checkpoint, agent_seed=args.agent_seed,
+                           overlays=args.overlay)
     except (FileNotFoundError, cfg_mod.ConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -329,14 +329,19 @@ def main(argv=None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default=DEFAULT_CONFIG, help="YAML config (default: the repository's configs/smoke.yaml)")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    ap.add_argument("--overlay", action="append", default=[], metavar="FILE",
+                    help="a config file of keys to lay over --config's, before --set (configs/dodge_scan.yaml)")
     ap.add_argument("--resume", metavar="RUN", help="continue the run in this directory")
     args = ap.parse_args(argv)
     try:
         if args.resume:
+            if args.set or args.overlay:
+                raise cfg_mod.ConfigError("--resume", f"a resumed run keeps its own config ({args.resume}/config.yaml); "
+                                          "--set and --overlay would be ignored")
             sections = load_sections(args.resume)
             run_dir = args.resume
         else:
-            sections = cfg_mod.load(args.config, args.set)
+            sections = cfg_mod.load(args.config, [o for path in args.overlay for o in cfg_mod.overlay(path)] + args.set)
             tc = sections["train"]
             name = tc.name or f"{os.path.splitext(os.path.basename(args.config))[0]}-{time.strftime('%Y%m%d-%H%M%S')}"
             run_dir = os.path.join(tc.out, name)

@@ -1,6 +1,7 @@
 """Evaluation protocols: bookkeeping on scripted policies with known outcomes, and the DMPC baseline."""
 
 import json
+import os
 
 import jax
 import jax.numpy as jnp
@@ -12,6 +13,7 @@ from jaxform.agents.dmpc import controller
 from jaxform.env.observation import column, observe, scan
 from jaxform.safety.params import FilterParams
 
+CONFIGS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "configs")
 P = env.EnvParams()
 OFF = FilterParams(mode="off", iterations=2)
 
@@ -344,6 +346,12 @@ def test_case_summary_over_seeds_by_hand(tmp_path, capsys, bench_module):
     assert "| 3 dynamic | 60.0 ± 10.0% (50.0, 70.0) |" in capsys.readouterr().out
     with pytest.raises(SystemExit, match=r"seed\(s\) \[2\]"):
         case_summary.main(args + ["--agent-seeds", "0,2"])
+    # --overlay FILE reads the files an evaluation with that overlay wrote: its name, then the overrides
+    (run / "eval" / "more_obstacles_certified_dodge_scan.json").write_text(json.dumps({"rows": [
+        {"case": "3 dynamic", "success": 0.25, "collision": 0.0, "timeout": 0.75}]}))
+    rec = json.load(open(case_summary.main([str(run), "--protocol", "more_obstacles", "--overlay", os.path.join(CONFIGS, "dodge_scan.yaml"),
+                                            "--name", str(tmp_path / "cs")])))["records"][0]
+    assert rec["cases"]["3 dynamic"]["success_mean_sd"] == pytest.approx([0.25, 0.0])
 
 
 def test_dodge_hits_classes_by_hand(bench_module):
@@ -405,6 +413,33 @@ def test_dodge_hits_traces_give_the_oracle_its_true_velocities(bench_module):
     tr = dodge_hits.traces(act, case, fp, 0, i)
     assert tr["given"].sum() > 10  # the robots saw moving bodies and the dodge got their velocities
     assert tr["vel_err"].sum() / tr["given"].sum() < 1e-4
+
+
+def test_dodge_presets_are_the_benchmarked_settings(bench_module, tmp_path):
+    """configs/dodge_scan.yaml and dodge_oracle.yaml, laid over the defaults (config.overlay), give the
+    certified filter with exactly the dodge settings the 3-seed figures of docs/safety.md were measured with
+    (benchmarks/common.py); a bad overlay is a clear error naming the key or the file."""
+    common = bench_module("common")
+    for name, kw in (("dodge_scan", {**common.SCAN_RAYS_3S, **common.BOX, **common.TURNS, **common.HOLD}),
+                     ("dodge_oracle", {**common.ORACLE_RAYS_3S, **common.BOX, **common.TURNS, **common.HOLD})):
+        path = os.path.join(CONFIGS, f"{name}.yaml")
+        sections = config.load_dict({}, config.overlay(path))
+        assert sections["filter"] == FilterParams(mode="certified", **kw), name
+        assert sections["env"] == env.EnvParams() and config.overlay_tag(path) == name
+        # laid over a training config, it changes the filter only, and --set still goes last
+        stage2 = config.load(os.path.join(CONFIGS, "paper_stage2.yaml"))
+        over = config.load(os.path.join(CONFIGS, "paper_stage2.yaml"), config.overlay(path) + ["filter.dodge_hold=0"])
+        assert over["env"] == stage2["env"] and over["filter"] == stage2["filter"].replace(mode="certified", **{**kw, "dodge_hold": 0})
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("filter:\n  dodge_hld: 5\n")
+    with pytest.raises(config.ConfigError, match="filter.dodge_hld: unknown key"):
+        config.load_dict({}, config.overlay(str(bad)))
+    bad.write_text("filter: [1, 2]\n")
+    with pytest.raises(config.ConfigError, match="bad.yaml: filter: expected a mapping"):
+        config.overlay(str(bad))
+    bad.write_text("- filter\n")
+    with pytest.raises(config.ConfigError, match="must be a mapping of sections"):
+        config.overlay(str(bad))
 
 
 def test_dodge_benchmarks_state_each_setting_once(bench_module):

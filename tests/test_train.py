@@ -210,6 +210,17 @@ def test_policy_load_and_goal_evaluation(runs):
     assert out["rows"][0]["n_robots"] == 4 and out["paths"][0].endswith("goal_paper_env.n_robots=4.json")
     with pytest.raises(config.ConfigError, match="agent.lr"):
         evaluate.policy_and_sections(run, overrides=["agent.lr=0.1"])
+    # --overlay: a file of keys over the run's config, before --set; its name goes into the file names
+    quick = root / "quick.yaml"
+    quick.write_text("filter:\n  iterations: 3\nenv:\n  n_robots: 5\n")
+    out = evaluate.evaluate_run(run, "goal", 4, steps=5, overrides=["env.n_robots=4"], overlays=[str(quick)])
+    assert out["rows"][0]["n_robots"] == 4 and out["paths"][0].endswith("goal_paper_quick_env.n_robots=4.json")
+    assert out["overlays"] == [{"file": str(quick), "overrides": ["filter.iterations=3", "env.n_robots=5"]}]
+    assert out["overrides"] == ["env.n_robots=4"]
+    assert json.load(open(out["paths"][0]))["rows"][0]["n_robots"] == 4
+    quick.write_text("agent:\n  lr: 0.1\n")
+    with pytest.raises(config.ConfigError, match="agent.lr"):
+        evaluate.evaluate_run(run, "goal", 4, steps=5, overlays=[str(quick)])
 
 
 @pytest.mark.xdist_group("runs")
@@ -251,6 +262,12 @@ def test_bad_train_config_fails_before_compiling(tmp_path, monkeypatch, capsys):
     capsys.readouterr()
     assert train.main(["--set", "train.envz=3"]) == 2
     assert "train.envz: unknown key" in capsys.readouterr().err
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("filter:\n  dodge_hold: 5\n")  # the hold needs a prediction: caught before compiling
+    assert train.main(["--overlay", str(bad)]) == 2
+    assert "filter.dodge_hold: needs filter.prediction" in capsys.readouterr().err
+    assert train.main(["--resume", str(tmp_path), "--set", "train.iterations=8"]) == 2
+    assert "a resumed run keeps its own config" in capsys.readouterr().err
 
 
 def test_yaml_words_like_off_stay_strings(tmp_path):
