@@ -17,7 +17,11 @@
 # trainings sharing the cores, on the Intel Xeon of the notes' fine-tune). Measured for
 # docs/reproduction.md, the quarter-budget agents took 18 (MADDPG) to 51 (ours) min each with 2-3
 # trainings sharing the cores, ~1 h 50 min in all.
-# On a GPU the seeds vmap at little extra cost.
+# On a GPU the seeds vmap at little extra cost. With SEEDS=3 the seeds vmap on the CPU too: the 2-core
+# AMD EPYC trained "ours" stage 1 at ~8.4 iterations/s for the 3 seeds (30k in 3,568 s, runs/s18), so a
+# 3-seed stage 1 at the full budget is ~4 h alone.
+# Stopped at any point (a session's end, Ctrl-C), the script starts again where it was: finished runs
+# are skipped, interrupted ones resume from their latest checkpoint (every train.segment iterations).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=${ROOT:-runs/repro}
@@ -27,11 +31,19 @@ iters() { python -c "import yaml,sys; c=yaml.safe_load(open('$1'))['train']; s=c
 I1=$(iters configs/paper_stage1.yaml)
 I2=$(iters configs/paper_stage2.yaml)
 
+stage() {  # one training run: its name, then the train command's arguments. A run with its final
+  # evaluation (eval_goal.json) is done; one with checkpoints only was interrupted, and goes on from its
+  # latest (with its own config.yaml); the script can be stopped and started again at any point.
+  local dir="$ROOT/$1"; shift
+  if [ -f "$dir/eval_goal.json" ]; then return; fi
+  if [ -d "$dir/checkpoints" ]; then python -m jaxform.train --resume "$dir"; else python -m jaxform.train "$@"; fi
+}
+
 train() {  # name, then --set overrides shared by both stages
   local name=$1; shift
-  [ -d "$ROOT/${name}_stage1/checkpoints" ] || python -m jaxform.train --config configs/paper_stage1.yaml \
+  stage "${name}_stage1" --config configs/paper_stage1.yaml \
     --set train.out="$ROOT" --set train.name="${name}_stage1" --set train.seeds="$SEEDS" --set train.iterations="$I1" "$@"
-  [ -d "$ROOT/${name}_stage2/checkpoints" ] || python -m jaxform.train --config configs/paper_stage2.yaml \
+  stage "${name}_stage2" --config configs/paper_stage2.yaml \
     --set train.out="$ROOT" --set train.name="${name}_stage2" --set train.seeds="$SEEDS" --set train.iterations="$I2" \
     --set train.init_from="$ROOT/${name}_stage1" "$@"
 }
@@ -62,7 +74,7 @@ wait
 # Beyond the paper: the formation's shaping in stage 2 only, from our unshaped stage 1 (the notes,
 # "Formation shaping": it tightens the S-path formation by 0.2-0.3 m on both stage 1s measured; whether
 # it adds single-goal success or costs it varied with the stage 1 and the seed).
-[ -d "$ROOT/ours_ft_stage2/checkpoints" ] || python -m jaxform.train --config configs/paper_stage2.yaml \
+stage ours_ft_stage2 --config configs/paper_stage2.yaml \
   --set train.out="$ROOT" --set train.name=ours_ft_stage2 --set train.seeds="$SEEDS" --set train.iterations="$I2" \
   --set train.init_from="$ROOT/ours_stage1" --set env.w_formation_progress=1000
 

@@ -455,3 +455,24 @@ def test_dodge_benchmarks_state_each_setting_once(bench_module):
         "filter.dodge_box=true", "filter.dodge_turns=[5,10,15,20]", "filter.dodge_bounce=true"]
     dodge = bench_module("dodge")
     assert dodge.PREDICTIONS["scan_rays_box_turns_bounce"] == ablation.SETTINGS["scan_rays_3s_box_turns_bounce"]
+
+
+def test_reproduce_script_skips_finished_runs_and_resumes_interrupted_ones(tmp_path):
+    """benchmarks/reproduce.sh's `stage`: a run with its final evaluation is skipped, one with checkpoints
+    only is resumed from them (without the --set arguments, which --resume refuses), a new one is trained."""
+    import subprocess
+
+    script = open(os.path.join(CONFIGS, "..", "benchmarks", "reproduce.sh")).read()
+    stage = script[script.index("stage() {"):script.index("\n}\n", script.index("stage() {")) + 3]
+    fake = tmp_path / "bin"
+    fake.mkdir()
+    (fake / "python").write_text('#!/bin/sh\necho "python $*" >> "$ROOT/calls"\n')
+    (fake / "python").chmod(0o755)
+    root = tmp_path / "root"
+    (root / "done" / "checkpoints").mkdir(parents=True)
+    (root / "done" / "eval_goal.json").write_text("{}")
+    (root / "cut" / "checkpoints").mkdir(parents=True)
+    body = stage + "for r in done cut new; do stage $r --config c.yaml --set train.name=$r; done\n"
+    subprocess.run(["bash", "-c", body], check=True, env={**os.environ, "ROOT": str(root), "PATH": f"{fake}:{os.environ['PATH']}"})
+    assert (root / "calls").read_text().splitlines() == [
+        f"python -m jaxform.train --resume {root}/cut", "python -m jaxform.train --config c.yaml --set train.name=new"]
