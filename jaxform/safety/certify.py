@@ -158,7 +158,7 @@ def certify(a: jax.Array, ranges: jax.Array, p: FilterParams, threat=None, walls
     triggered = gaps[0] < p.collision_dist + p.dodge_margin
     better = score[best] > score[0]
     held = better & ~triggered & (hold > 0) if hold is not None else False
-    if hold is not None and p.dodge_release > 0:  # the hold ends once the chosen action passes clear by the release
+    if hold is not None and p.dodge_release > 0:  # held only while the chosen action's pass is within the release band
         held = held & (gaps[0] < p.collision_dist + p.dodge_margin + p.dodge_release)
     dodge = triggered & better
     return jnp.where(dodge | held, dodges[best], candidates[k]), jnp.where(dodge, 3, jnp.where(held, 4, k))

@@ -135,7 +135,7 @@ def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParam
     req(p.bounce_inset >= 0, "bounce_inset", "must be non-negative")
     req(p.dodge_hold >= 0, "dodge_hold", "must be non-negative")
     req(p.dodge_release >= 0, "dodge_release", "must be non-negative")
-    req(p.dodge_release == 0 or p.dodge_hold > 0, "dodge_release", "needs filter.dodge_hold (it ends a hold early)")
+    req(p.dodge_release == 0 or p.dodge_hold > 0, "dodge_release", "needs filter.dodge_hold (it narrows where a hold acts)")
     req(p.dodge_points >= 1, "dodge_points", "must be at least 1")
     req(p.track_steps >= 1, "track_steps", "must be at least 1")
     req(p.track_deadband >= 0, "track_deadband", "must be non-negative")
