@@ -78,7 +78,7 @@ stage ours_ft_stage2 --config configs/paper_stage2.yaml \
   --set train.out="$ROOT" --set train.name=ours_ft_stage2 --set train.seeds="$SEEDS" --set train.iterations="$I2" \
   --set train.init_from="$ROOT/ours_stage1" --set env.w_formation_progress=1000
 
-ev() { python -m jaxform.evaluate "$@"; }
+ev() { python -m jaxform.evaluate "$@" --skip-existing; }  # an evaluation finished in an earlier sitting is kept
 # The table sims: every trained seed of each agent (the report gives their mean +- sd), GIFs of seed 0.
 evs() { ev "$@"; for s in $(seq 1 $((SEEDS - 1))); do ev "$@" --agent-seed "$s" --render 0; done; }
 for p in goal goal_obstacles spath; do

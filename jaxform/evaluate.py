@@ -306,11 +306,13 @@ def policy_and_sections(run: str, config: Optional[str] = None, overrides=(), ch
 def evaluate_run(run: str, protocol: str = "goal", episodes: Optional[int] = None, seed: int = 0,
                  filter_mode: Optional[str] = None, steps: Optional[int] = None, config: Optional[str] = None,
                  overrides=(), render: int = 0, write: bool = True, checkpoint: Optional[int] = None,
-                 agent_seed: int = 0, overlays=()) -> dict:
+                 agent_seed: int = 0, overlays=(), skip_existing: bool = False) -> dict:
     """`protocol` on a run's actor (trained seed `agent_seed`) or a controller; writes
     RUN/eval/<protocol>_<filter>[_it<checkpoint>][_seed<agent_seed>][_<overlay>...][_<override>...].json
     and .md. Seed 0 has no `_seed` part, so a one-seed run's files keep their names. overlays: config files
-    (`config.overlay`) laid over the run's config before the overrides, named in the files by their stem."""
+    (`config.overlay`) laid over the run's config before the overrides, named in the files by their stem.
+    skip_existing: return that JSON instead when it exists with the same seed and steps (it is written
+    last, after any GIFs, so it marks a finished evaluation; for scripts that resume)."""
     given = list(overrides)
     laid = [{"file": path, "overrides": cfg_mod.overlay(path)} for path in overlays]  # what each file held, kept
     overrides = [o for lay in laid for o in lay["overrides"]] + given
@@ -319,6 +321,16 @@ def evaluate_run(run: str, protocol: str = "goal", episodes: Optional[int] = Non
     if filter_mode:
         fp = fp.replace(mode=filter_mode)
     steps = steps or sections["train"].eval_steps
+    # A run's results with overrides must not replace its plain ones; a controller's --set is its config.
+    tagged = () if run in CONTROLLERS else [cfg_mod.overlay_tag(path) for path in overlays] + given
+    d = os.path.join(out, "eval")
+    stem = os.path.join(d, f"{protocol}_{fp.mode}" + ("" if checkpoint is None else f"_it{checkpoint}")
+                        + seed_tag(agent_seed) + overrides_tag(tagged))
+    if skip_existing and write and os.path.exists(stem + ".json"):
+        with open(stem + ".json") as f:
+            old = json.load(f)
+        if (old.get("seed"), old.get("steps")) == (seed, steps):
+            return {**old, "skipped": True, "paths": [stem + ".json", stem + ".md"]}
     t0 = time.perf_counter()
     res = evaluate(act, protocol, sections["env"], fp, episodes, seed, steps)
     res["wall_s"] = round(time.perf_counter() - t0, 2)
@@ -326,21 +338,15 @@ def evaluate_run(run: str, protocol: str = "goal", episodes: Optional[int] = Non
     res["checkpoint"] = checkpoint
     res["agent_seed"] = agent_seed
     res["overlays"], res["overrides"] = laid, given
-    # A run's results with overrides must not replace its plain ones; a controller's --set is its config.
-    tagged = () if run in CONTROLLERS else [cfg_mod.overlay_tag(path) for path in overlays] + given
     if write:
-        d = os.path.join(out, "eval")
         os.makedirs(d, exist_ok=True)
-        stem = os.path.join(d, f"{protocol}_{fp.mode}" + ("" if checkpoint is None else f"_it{checkpoint}")
-                            + seed_tag(agent_seed) + overrides_tag(tagged))
-        with open(stem + ".json", "w") as f:
-            json.dump({k: v for k, v in res.items() if k != "records"}, f, indent=2)
+        gifs = render_episodes(d, act, protocol, sections["env"], fp, render, seed, steps, episodes,
+                               stem=os.path.basename(stem)) if render else []
         with open(stem + ".md", "w") as f:
             f.write(markdown(res))
-        res["paths"] = [stem + ".json", stem + ".md"]
-        if render:
-            res["paths"] += render_episodes(d, act, protocol, sections["env"], fp, render, seed, steps, episodes,
-                                            stem=os.path.basename(stem))
+        with open(stem + ".json", "w") as f:  # last: its presence marks the evaluation finished
+            json.dump({k: v for k, v in res.items() if k != "records"}, f, indent=2)
+        res["paths"] = [stem + ".json", stem + ".md"] + gifs
     return res
 
 
@@ -375,6 +381,9 @@ def main(argv=None) -> int:
                          "appended to the output file names (configs/dodge_scan.yaml: _dodge_scan)")
     ap.add_argument("--render", type=int, default=0, metavar="K", help="GIFs of the first K episodes of each case")
     ap.add_argument("--checkpoint", type=int, default=None, metavar="ITER", help="a run's checkpoint (default: latest)")
+    ap.add_argument("--skip-existing", action="store_true",
+                    help="print this evaluation's JSON instead of running it when it exists with the same --seed "
+                         "and --steps (benchmarks/reproduce.sh resumes so)")
     args = ap.parse_args(argv)
     if args.episodes is not None and args.episodes < 1:
         print("error: --episodes: must be at least 1", file=sys.stderr)
@@ -382,12 +391,13 @@ def main(argv=None) -> int:
     try:
         res = evaluate_run(args.run, args.protocol, args.episodes, args.seed, args.filter, args.steps, args.config,
                            args.set, args.render, checkpoint=args.checkpoint, agent_seed=args.agent_seed,
-                           overlays=args.overlay)
+                           overlays=args.overlay, skip_existing=args.skip_existing)
     except (FileNotFoundError, cfg_mod.ConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(markdown(res), end="")
-    print(f"{args.protocol}, filter {res['filter']}: {res['wall_s']:.0f} s")
+    print(f"{args.protocol}, filter {res['filter']}: "
+          + ("evaluated before, skipped (--skip-existing)" if res.get("skipped") else f"{res['wall_s']:.0f} s"))
     print("results: " + ", ".join(os.path.abspath(x) for x in res["paths"]))
     return 0
 

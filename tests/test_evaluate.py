@@ -193,6 +193,16 @@ def test_cli_writes_json_and_markdown(tmp_path, capsys):
     assert res["rows"][0]["timeout"] == 1.0  # 10 steps are too few to reach anything
     md = (tmp_path / "heuristic" / "eval" / "goal_obstacles_off.md").read_text()
     assert md.count("\n") == 3 and "with obstacles" in md
+    # --skip-existing: a finished evaluation (its JSON) with the same seed and steps is read back, not rerun
+    path = tmp_path / "heuristic" / "eval" / "goal_obstacles_off.json"
+    path.write_text(json.dumps({**res, "wall_s": 123.0}))
+    args = ["heuristic", "--protocol", "goal_obstacles", "--episodes", "3", "--filter", "off", "--set", f"train.out={tmp_path}",
+            "--set", "env.n_robots=4", "--skip-existing"]
+    capsys.readouterr()
+    assert evaluate.main(args + ["--steps", "10"]) == 0
+    assert "skipped" in capsys.readouterr().out and json.loads(path.read_text())["wall_s"] == 123.0
+    assert evaluate.main(args + ["--steps", "11"]) == 0  # other steps: evaluated again, and written
+    assert json.loads(path.read_text())["steps"] == 11 and json.loads(path.read_text())["wall_s"] != 123.0
     assert evaluate.main(["heuristic", "--episodes", "0"]) == 2
     assert evaluate.main(["heuristic", "--set", "env.n_robots=2"]) == 2
     assert "n_robots" in capsys.readouterr().err
