@@ -65,8 +65,9 @@ def main():
     from jaxform import env
     from jaxform.env.vec import optimistic_step
     from jaxform.safety import FilterParams, shift, solve, solve_batch
-    from jaxform.safety.reference import IpoptFilter
     from jaxform.safety.shield import filter_actions
+    if not args.env_filter_only:  # casadi only where IPOPT is compared (a GPU machine may lack it)
+        from jaxform.safety.reference import IpoptFilter
 
     shard = NamedSharding(Mesh(jax.devices(), ("b",)), PartitionSpec("b"))
     records = []

@@ -30,6 +30,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--batches", type=int, nargs="+", default=[128, 256])
     ap.add_argument("--train-iterations", type=int, default=200)
+    ap.add_argument("--name", default="learner", help="results file benchmarks/results/NAME.json")
     args = ap.parse_args()
     import jax
     import jax.numpy as jnp
@@ -76,7 +77,7 @@ def main():
     print(f"training (configs/smoke.yaml, updates on): {eps:,.0f} env-steps/s")
     for r in records:
         r["train_env_steps_per_s"] = eps
-    write_results("learner", records, {"train_config": "configs/smoke.yaml"})
+    write_results(args.name, records, {"train_config": "configs/smoke.yaml"})
 
 
 if __name__ == "__main__":

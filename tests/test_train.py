@@ -329,6 +329,27 @@ def test_seed_summary_on_fake_metrics(tmp_path, bench_module):
         seed_summary.main([str(tmp_path / "missing")])
 
 
+def test_train_rate_on_fake_metrics(tmp_path, bench_module):
+    """benchmarks/train_rate.py: iterations/s between the first and the last logged row (the first holds
+    the compile), times envs x seeds for env-steps/s, by hand."""
+    import yaml
+
+    train_rate = bench_module("train_rate")
+    run = tmp_path / "r"
+    run.mkdir()
+    sections = config.load_dict({"train": {"seeds": 3, "envs": 64, "iterations": 10000, "segment": 1000}})
+    (run / "config.yaml").write_text(yaml.safe_dump(config.to_dict(sections)))
+    rows = [",".join(train.COLUMNS)] + [",".join(str(v) for v in (it, 64 * it, 10, 0, 1, 1, 0, 0, 0, 1, 1, 0.2, wall, 0))
+                                        for it, wall in ((1000, 100.0), (2000, 150.0), (3000, 200.0))]
+    (run / "metrics_seed0.csv").write_text("\n".join(rows) + "\n")
+    rec = json.load(open(train_rate.main([str(run), "--name", str(tmp_path / "tr")])))["records"][0]
+    assert rec["iterations_per_s"] == pytest.approx(20.0)  # 2000 iterations in 100 s
+    assert rec["env_steps_per_s"] == pytest.approx(20.0 * 64 * 3) and rec["first_row_s"] == 100.0
+    (run / "metrics_seed0.csv").write_text("\n".join(rows[:2]) + "\n")
+    with pytest.raises(SystemExit, match="two logged rows"):
+        train_rate.main([str(run), "--name", str(tmp_path / "tr")])
+
+
 def test_critic_learns_terminal_rewards():
     """With every transition terminal, the soft Bellman target is the reward itself: a few hundred
     updates must bring both critics close to it (the loss falls by orders of magnitude)."""
