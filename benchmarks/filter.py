@@ -54,6 +54,7 @@ def main():
     ap.add_argument("--quality", type=int, default=100, help="instances compared with IPOPT per K")
     ap.add_argument("--devices", type=int, default=os.cpu_count())
     ap.add_argument("--env-filter-only", action="store_true", help="skip the solver and IPOPT figures")
+    ap.add_argument("--env-filter-batch", type=int, default=4096, help="environments in the env + filter figure")
     ap.add_argument("--name", default="filter", help="results file benchmarks/results/NAME.json")
     args = ap.parse_args()
     setup_host_devices(args.devices)
@@ -130,9 +131,9 @@ def main():
         print(f"clearances > 0.5 m: the filter changes {far['intervention_rate']:.1%} of actions, "
               f"by {far['mean_abs_change']:.2e} on average, at most {far['max_abs_change']:.2e}")
 
-    # Env + filter, stage 2, batch 4096.
+    # Env + filter, stage 2, batch 4096 (--env-filter-batch).
     p = env.check_env_params(env.EnvParams(n_robots=3, n_static_min=3, n_static_max=3))
-    b, ratio = 4096, 16
+    b, ratio = args.env_filter_batch, 16
     obs, state = jax.jit(jax.vmap(env.reset, (0, None)), static_argnums=1)(jax.random.split(jax.random.PRNGKey(0), b), p)
     lo, hi = jnp.array([0.0, -0.75]), jnp.array([0.75, 0.75])
 

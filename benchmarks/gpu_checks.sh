@@ -13,16 +13,17 @@ export PYTHONPATH=$PWD PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/gpu_checks}
 mkdir -p "$OUT"
 if [ "${QUICK:-0}" = 1 ]; then  # tiny sizes: every step runs, the figures mean nothing
-  ENV_B="64 256"; LEARN_B="128"; IT=400; SEG=100; T=(120 200 200 300)
-else
-  ENV_B="4096 65536"; LEARN_B="128 1024"; IT=6000; SEG=1000; T=(90 150 90 180)
+  ENV_B=64; FILT="fast:10"; FILT_B=64; LEARN_B="128"; IT=400; SEG=100; T=(150 150 200 300)
+else  # each script writes its figures only at its end: few compiles per step, so each ends in time
+  ENV_B=65536; FILT="fast:10 gated:6"; FILT_B=16384; LEARN_B="128 1024"; IT=6000; SEG=1000; T=(100 150 90 170)
 fi
 step() { local limit=$1; shift; echo "== $(date +%T) [$limit s] $*"; timeout "$limit" "$@" || echo "== exit $? (timeout: 124)"; }
 {
   nvidia-smi -L 2>/dev/null || echo "no nvidia-smi"
   python -c "import jax; print('jax', jax.__version__, jax.devices())"
   step "${T[0]}" python benchmarks/env_throughput.py --devices 1 --batches $ENV_B --steps 100 --repeats 3 --name gpu_env_throughput
-  step "${T[1]}" python benchmarks/filter.py --env-filter-only --devices 1 --name gpu_filter_env
+  step "${T[1]}" python benchmarks/filter.py --env-filter-only --devices 1 --env-filter $FILT \
+    --env-filter-batch $FILT_B --name gpu_filter_env
   step "${T[2]}" python benchmarks/learner.py --batches $LEARN_B --train-iterations 200 --name gpu_learner
   rm -rf /tmp/gpu_runs
   step "${T[3]}" python -m jaxform.train --config configs/paper_stage1.yaml --set train.out=/tmp/gpu_runs \
