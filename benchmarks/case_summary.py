@@ -58,9 +58,9 @@ def main(argv=None):
     ap.add_argument("--name", default="case_summary")
     args = ap.parse_args(argv)
     seeds = parse_seeds(args.agent_seeds)
-    from jaxform.config import overlay_tag
+    from jaxform.config import eval_tags
 
-    tags = [overlay_tag(path) for path in args.overlay] + args.set  # as jaxform.evaluate names its files
+    tags = eval_tags(args.overlay, args.set)  # as jaxform.evaluate names its files
     records = [summarise(r, args.protocol, args.filter, seeds, tags) for r in args.runs]
     print("| run | case | " + " | ".join(f"{k}, seeds {args.agent_seeds}" for k in KEYS) + " |\n|---|---|" + "---|" * len(KEYS))
     for rec in records:

@@ -110,9 +110,9 @@ def main(argv=None):
     if missing:
         raise SystemExit(f"not a training run (no config.yaml): {', '.join(missing)}")
     seeds = parse_seeds(args.agent_seeds)
-    from jaxform.config import overlay_tag
+    from jaxform.config import eval_tags
 
-    tags = [overlay_tag(path) for path in args.overlay] + args.set  # as jaxform.evaluate names its files
+    tags = eval_tags(args.overlay, args.set)  # as jaxform.evaluate names its files
     print("| " + " | ".join(HEADER) + " |\n|" + "---|" * len(HEADER))
     records, spreads = [], []
     for run in args.runs:

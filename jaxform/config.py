@@ -151,6 +151,12 @@ def overlay_tag(path: str) -> str:
     return os.path.splitext(os.path.basename(path))[0]
 
 
+def eval_tags(overlays=(), overrides=()) -> list:
+    """What names an evaluation's files after its config changes (report.overrides_tag joins them): each
+    overlay's `overlay_tag`, then each override as given. jaxform.evaluate writes, the summaries read."""
+    return [overlay_tag(path) for path in overlays] + list(overrides)
+
+
 def to_dict(sections: Dict[str, Any]) -> Dict[str, Any]:
     """Plain mapping (tuples as lists) for writing the resolved config back to YAML."""
     def plain(v):

@@ -322,7 +322,7 @@ def evaluate_run(run: str, protocol: str = "goal", episodes: Optional[int] = Non
         fp = fp.replace(mode=filter_mode)
     steps = steps or sections["train"].eval_steps
     # A run's results with overrides must not replace its plain ones; a controller's --set is its config.
-    tagged = () if run in CONTROLLERS else [cfg_mod.overlay_tag(path) for path in overlays] + given
+    tagged = () if run in CONTROLLERS else cfg_mod.eval_tags(overlays, given)
     d = os.path.join(out, "eval")
     stem = os.path.join(d, f"{protocol}_{fp.mode}" + ("" if checkpoint is None else f"_it{checkpoint}")
                         + seed_tag(agent_seed) + overrides_tag(tagged))
