@@ -20,8 +20,9 @@
 # On a GPU the seeds vmap at little extra cost. With SEEDS=3 the seeds vmap on the CPU too: the 2-core
 # AMD EPYC trained "ours" stage 1 at ~8.4 iterations/s for the 3 seeds (30k in 3,568 s, runs/s18), so a
 # 3-seed stage 1 at the full budget is ~4 h alone. With JOBS=2 (runs/full3, ours and ours_nofilter stage 1
-# side by side, 2026-12-18) each ran at 6.0-6.7 iterations/s for its 3 seeds, ~13 together: 1.3-1.5x one
-# job, so a 3-seed stage 1 pair takes ~5 h 20 min and the full budget at SEEDS=3 JOBS=2 ~28-30 h.
+# side by side, 2026-12-18) ran at 6.0 and 6.3 iterations/s for their 3 seeds (benchmarks/train_rate.py),
+# ~12.3 together: 1.46x one job, so a 3-seed stage 1 pair takes ~5.5 h and the full budget at SEEDS=3
+# JOBS=2 ~28-30 h.
 # Stopped at any point (a session's end, Ctrl-C), the script starts again where it was: finished runs
 # are skipped, interrupted ones resume from their latest checkpoint (every train.segment iterations).
 set -euo pipefail

@@ -1,5 +1,5 @@
-"""A training run's rate from its own metrics: iterations/s and env-steps/s over the logged rows after
-the first (which holds the compile), per run and for all its seeds together.
+"""A training run's rate from its own metrics: iterations/s and env-steps/s after its first segment
+(which holds the compile), per run and for all its seeds together.
 
     python benchmarks/train_rate.py RUN [RUN ...] [--name train_rate]
 
@@ -19,7 +19,7 @@ from common import write_results  # noqa: E402
 
 
 def rate(run: str) -> dict:
-    """{iterations_per_s, env_steps_per_s, ...} between the first and the last row of seed 0's metrics."""
+    """{iterations_per_s, env_steps_per_s, ...} from the end of the first segment to the last row of seed 0's metrics."""
     from jaxform.train import load_sections
 
     tc = load_sections(run)["train"]
@@ -27,7 +27,13 @@ def rate(run: str) -> dict:
         rows = [(int(r["iteration"]), float(r["wall_s"])) for r in csv.DictReader(f)]
     if len(rows) < 2:
         raise SystemExit(f"{run}: needs two logged rows of metrics_seed0.csv, has {len(rows)}")
-    (i0, t0), (i1, t1) = rows[0], rows[-1]
+    # Every row of a segment carries the segment's end time, so the clock starts where the first
+    # segment (which holds the compile) ended: at its last row, not its first.
+    t0 = rows[0][1]
+    i0 = max(i for i, t in rows if t == t0)
+    i1, t1 = rows[-1]
+    if i1 == i0:
+        raise SystemExit(f"{run}: needs rows of two segments in metrics_seed0.csv, has one")
     its = (i1 - i0) / max(t1 - t0, 1e-9)
     return {"run": run, "seeds": tc.seeds, "envs": tc.envs, "iterations": [i0, i1], "wall_s": [t0, t1],
             "iterations_per_s": its, "env_steps_per_s": its * tc.envs * tc.seeds,
@@ -44,7 +50,7 @@ def main(argv=None) -> str:
         left = max(r["planned_iterations"] - r["iterations"][1], 0) / r["iterations_per_s"]
         print(f"{r['run']}: {r['iterations_per_s']:.2f} it/s ({r['seeds']} seeds x {r['envs']} envs: "
               f"{r['env_steps_per_s']:,.0f} env-steps/s) over iterations {r['iterations'][0]}-{r['iterations'][1]}; "
-              f"first row at {r['first_row_s']:.0f} s; {left / 3600:.1f} h to its {r['planned_iterations']} at this rate")
+              f"first segment done at {r['first_row_s']:.0f} s; {left / 3600:.1f} h to its {r['planned_iterations']} at this rate")
     return write_results(args.name, records)
 
 

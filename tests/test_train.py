@@ -345,6 +345,15 @@ def test_train_rate_on_fake_metrics(tmp_path, bench_module):
     rec = json.load(open(train_rate.main([str(run), "--name", str(tmp_path / "tr")])))["records"][0]
     assert rec["iterations_per_s"] == pytest.approx(20.0)  # 2000 iterations in 100 s
     assert rec["env_steps_per_s"] == pytest.approx(20.0 * 64 * 3) and rec["first_row_s"] == 100.0
+    # Rows of one segment share its end time: the clock starts at the first segment's last row.
+    seg = [",".join(train.COLUMNS)] + [",".join(str(v) for v in (it, 64 * it, 10, 0, 1, 1, 0, 0, 0, 1, 1, 0.2, wall, 0))
+                                       for it, wall in ((1000, 100.0), (2000, 100.0), (3000, 150.0), (4000, 150.0))]
+    (run / "metrics_seed0.csv").write_text("\n".join(seg) + "\n")
+    rec = json.load(open(train_rate.main([str(run), "--name", str(tmp_path / "tr")])))["records"][0]
+    assert rec["iterations_per_s"] == pytest.approx(40.0)  # 2000 iterations (2000 -> 4000) in 50 s
+    (run / "metrics_seed0.csv").write_text("\n".join(seg[:3]) + "\n")
+    with pytest.raises(SystemExit, match="two segments"):
+        train_rate.main([str(run), "--name", str(tmp_path / "tr")])
     (run / "metrics_seed0.csv").write_text("\n".join(rows[:2]) + "\n")
     with pytest.raises(SystemExit, match="two logged rows"):
         train_rate.main([str(run), "--name", str(tmp_path / "tr")])
