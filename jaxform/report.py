@@ -240,6 +240,31 @@ def provenance(root: str) -> list:
     return lines
 
 
+def curve_table(runs: list, fractions=(1 / 8, 1 / 4, 1 / 2, 3 / 4, 1.0), window: int = 5) -> list:
+    """Fig. filter in numbers: each run's formation error and goals per episode at fractions of the
+    shortest run's steps, the curve as plotted (moving average over `window` log rows, mean ± sd over
+    seeds), and its training collisions per 100 episodes that ended since the row before (all seeds)."""
+    from . import plot
+
+    tables = {os.path.basename(os.path.normpath(r)): plot.read_seeds(r) for r in runs}
+    steps = min((m["env_steps"][0] for m in tables.values()), key=len)  # the shortest run's log rows
+    picks = sorted({max(0, math.ceil(f * len(steps)) - 1) for f in fractions})
+    lines = ["| run | env steps (M) | form. err (m) | goals / episode | colls / 100 ep. |", "|---|---|---|---|---|"]
+    for name, m in tables.items():
+        prev = 0
+        for i in picks:
+            j = int(np.searchsorted(m["env_steps"][0], steps[i], side="right")) - 1  # its last row by then
+            cells = [name, f"{steps[i] / 1e6:.2f}"]
+            for col in ("formation_error", "goals_per_episode"):
+                ys = np.stack([plot.smooth(y, window) for y in m[col]])[:, j]
+                cells.append(f"{np.nanmean(ys):.2f} ± {np.nanstd(ys):.2f}" if np.isfinite(ys).any() else "-")
+            ep = m["episodes"][:, prev:j + 1].sum()
+            cells.append(f"{100 * m['collisions'][:, prev:j + 1].sum() / ep:.1f}" if ep else "-")
+            prev = j + 1
+            lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
 def figures(root: str, fig_dir: str) -> list:
     """Training curves with vs without the filter (paper fig. filter, mpc_rews) and the GIFs."""
     from . import plot
@@ -255,6 +280,7 @@ def figures(root: str, fig_dir: str) -> list:
         out = plot.plot(runs, os.path.join(fig_dir, f"repro_curves_{stage}.png"))
         lines.append(f"- training curves, {stage} (" + ", ".join(os.path.basename(r) for r in runs) +
                      f"): ![{stage}](figures/{os.path.basename(out)})")
+        lines += ["", f"The {stage} curves in numbers:", "", *curve_table(runs), ""]
     d = agent_dir(root, "ours")
     gifs = sorted(glob.glob(os.path.join(d, "eval", "*.gif"))) if d else []
     for g in gifs:

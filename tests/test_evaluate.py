@@ -290,7 +290,41 @@ def test_report_on_a_fake_run_directory(tmp_path):
     assert configs.count("| no obstacles | 50.0% | 25.0% | 25.0% |") == 2
     assert "## Table gener" in text and text.split("## Table gener")[1].split("##")[0].count("not run") == 1
     assert (tmp_path / "docs" / "figures" / "repro_curves_stage1.png").exists()
+    assert "The stage1 curves in numbers" in text  # its one log row: 1 collision in 1 episode
+    assert "| ours_stage1 | 0.00 | 1.00 ± 0.00 | 1.00 ± 0.00 | 100.0 |" in text
     assert report.main(["--root", str(tmp_path / "missing")]) == 2
+
+
+def test_curve_table_by_hand(tmp_path):
+    """Fig. filter in numbers, on two fake runs logged at different intervals: the shortest run's steps
+    pick the rows, each run is read at its last row by then, collisions per 100 episodes per interval."""
+    from jaxform import report, train
+
+    def write(run, seed, its, steps_per_it, err):
+        run.mkdir(exist_ok=True)
+        with open(run / f"metrics_seed{seed}.csv", "w") as f:
+            f.write(",".join(train.COLUMNS) + "\n")
+            for it in its:
+                row = dict.fromkeys(train.COLUMNS, 0.0)
+                row.update(iteration=it, env_steps=steps_per_it * it, episodes=10, goals_per_episode=0.5,
+                           formation_error=err(it), collisions=it - 1)
+                f.write(",".join(str(row[c]) for c in train.COLUMNS) + "\n")
+
+    a, b = tmp_path / "a_stage1", tmp_path / "b_stage1"
+    write(a, 0, range(1, 9), 100_000, lambda it: it)  # 8 rows, 0.1 M steps apart
+    write(a, 1, range(1, 9), 100_000, lambda it: it + 2)
+    write(b, 0, range(1, 17), 50_000, lambda it: 0.1 * it)  # 16 rows over the same 0.8 M steps
+    lines = report.curve_table([str(a), str(b)], window=1)
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in lines[2:]]
+    # fractions 1/8 .. 1 of a's 8 rows: its rows 1, 2, 4, 6, 8
+    assert [r[1] for r in rows] == ["0.10", "0.20", "0.40", "0.60", "0.80"] * 2
+    assert [r[0] for r in rows] == ["a_stage1"] * 5 + ["b_stage1"] * 5
+    # a at its 4th row (0.4 M steps): error 4 and 6 -> 5.00 ± 1.00; collisions in rows 3-4: (2 + 3) * 2 seeds
+    # over 40 episodes -> 25.0 per 100
+    assert rows[2][2:] == ["5.00 ± 1.00", "0.50 ± 0.00", "25.0"]
+    # b at 0.4 M steps is at its 8th row: error 0.8; its rows 5-8 since 0.2 M: (4 + 5 + 6 + 7) / 40 -> 55.0
+    assert rows[7][2:] == ["0.80 ± 0.00", "0.50 ± 0.00", "55.0"]
+    assert rows[0][2:] == ["2.00 ± 1.00", "0.50 ± 0.00", "0.0"]  # a's first row: no collision yet
 
 
 def test_eval_summary_on_a_fake_run_directory(tmp_path, capsys, bench_module):
