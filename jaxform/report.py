@@ -251,12 +251,13 @@ def curve_table(runs: list, fractions=(1 / 8, 1 / 4, 1 / 2, 3 / 4, 1.0), window:
     picks = sorted({max(0, math.ceil(f * len(steps)) - 1) for f in fractions})
     lines = ["| run | env steps (M) | form. err (m) | goals / episode | colls / 100 ep. |", "|---|---|---|---|---|"]
     for name, m in tables.items():
+        curves = {col: np.stack([plot.smooth(y, window) for y in m[col]]) for col in ("formation_error",
+                                                                                      "goals_per_episode")}
         prev = 0
         for i in picks:
             j = int(np.searchsorted(m["env_steps"][0], steps[i], side="right")) - 1  # its last row by then
             cells = [name, f"{steps[i] / 1e6:.2f}"]
-            for col in ("formation_error", "goals_per_episode"):
-                ys = np.stack([plot.smooth(y, window) for y in m[col]])[:, j]
+            for ys in (c[:, j] for c in curves.values()):
                 cells.append(f"{np.nanmean(ys):.2f} ± {np.nanstd(ys):.2f}" if np.isfinite(ys).any() else "-")
             ep = m["episodes"][:, prev:j + 1].sum()
             cells.append(f"{100 * m['collisions'][:, prev:j + 1].sum() / ep:.1f}" if ep else "-")
