@@ -21,8 +21,9 @@
 # AMD EPYC trained "ours" stage 1 at ~8.4 iterations/s for the 3 seeds (30k in 3,568 s, runs/s18), so a
 # 3-seed stage 1 at the full budget is ~4 h alone. With JOBS=2 (runs/full3, ours and ours_nofilter stage 1
 # side by side, 2026-12-18) ran at 6.0 and 6.3 iterations/s for their 3 seeds (benchmarks/train_rate.py),
-# ~12.3 together: 1.46x one job, so a 3-seed stage 1 pair takes ~5.5 h and the full budget at SEEDS=3
-# JOBS=2 ~28-30 h.
+# ~12.3 together: 1.46x one job, so a 3-seed stage 1 pair takes ~5.5 h; ours' stage 2 (60k, 3 seeds) took
+# 9,699 s beside ours_nofilter's. The full budget at SEEDS=3 JOBS=2 is then ~28-30 h of training (the
+# MADDPG agents train faster) and 3-4 h of evaluation. Keep ROOT on a disk that outlives the machine.
 # Stopped at any point (a session's end, Ctrl-C), the script starts again where it was: finished runs
 # are skipped, interrupted ones resume from their latest checkpoint (every train.segment iterations).
 set -euo pipefail
