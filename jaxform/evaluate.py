@@ -222,9 +222,11 @@ def markdown(result: dict) -> str:
     for r in result["rows"]:
         pct = lambda x: f"{100 * x:.1f}%"  # noqa: E731
         pm = lambda m, s: f"{m:.2f} ± {s:.2f}"  # noqa: E731
-        cells = ([r["case"], pct(r["goals_reached"]), pm(r["time_s"], r["time_std_s"]), f"{r['collisions_per_test']:.2f}",
+        # A case where no episode reached its goal has no completion time (NaN in the JSON).
+        time_s = "-" if np.isnan(r["time_s"]) else pm(r["time_s"], r["time_std_s"])
+        cells = ([r["case"], pct(r["goals_reached"]), time_s, f"{r['collisions_per_test']:.2f}",
                   pm(r["formation_error_m"], r["formation_error_std_m"]), str(r["target_timeouts"])] if path else
-                 [r["case"], pct(r["success"]), pct(r["collision"]), pct(r["timeout"]), pm(r["time_s"], r["time_std_s"]),
+                 [r["case"], pct(r["success"]), pct(r["collision"]), pct(r["timeout"]), time_s,
                   pm(r["formation_error_m"], r["formation_error_std_m"]), f"{r['min_clearance_m']:.3f}",
                   " / ".join(pct(r.get(f"collision_{k}", float("nan"))) for k in HIT_KINDS)])
         lines.append("| " + " | ".join(cells) + " |")

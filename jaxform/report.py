@@ -213,7 +213,8 @@ def rows_table(res: Optional[dict], paper: Optional[dict] = None, key=lambda r: 
     head = ["case", "success", "collision", "timeout", "time (s)", "formation error (m)"] + (["paper success"] if paper else [])
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in res["rows"]:
-        cells = [r["case"], pct(r["success"]), pct(r["collision"]), pct(r["timeout"]), f"{r['time_s']:.1f}",
+        cells = [r["case"], pct(r["success"]), pct(r["collision"]), pct(r["timeout"]),
+                 "-" if math.isnan(r["time_s"]) else f"{r['time_s']:.1f}",  # no goal reached
                  f"{r['formation_error_m']:.2f}"]
         if paper:
             ref = paper.get(key(r))

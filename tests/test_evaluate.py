@@ -193,6 +193,7 @@ def test_cli_writes_json_and_markdown(tmp_path, capsys):
     assert res["rows"][0]["timeout"] == 1.0  # 10 steps are too few to reach anything
     md = (tmp_path / "heuristic" / "eval" / "goal_obstacles_off.md").read_text()
     assert md.count("\n") == 3 and "with obstacles" in md
+    assert "nan" not in md and md.splitlines()[2].split(" | ")[4] == "-"  # no goal reached: no time
     # --skip-existing: a finished evaluation (its JSON) with the same seed and steps is read back, not rerun
     path = tmp_path / "heuristic" / "eval" / "goal_obstacles_off.json"
     path.write_text(json.dumps({**res, "wall_s": 123.0}))
@@ -251,9 +252,10 @@ def test_report_on_a_fake_run_directory(tmp_path):
         d.mkdir(parents=True)
         (d / f"goal_{filt}.json").write_text(json.dumps({"protocol": "goal", "filter": filt, "seed": 0, "rows": [row],
                                                          "agent": agent, "wall_s": 3.0}))
-    for filt in ("certified", "paper"):  # our other tables show each filter evaluated, certified first
+    no_goal = dict(row, time_s=float("nan"), time_std_s=float("nan"))  # as evaluate writes a case with no success
+    for filt, r in (("certified", row), ("paper", no_goal)):  # our other tables show each filter, certified first
         (root / "ours_stage1" / "eval" / f"configs_{filt}.json").write_text(json.dumps(
-            {"protocol": "configs", "filter": filt, "seed": 0, "rows": [row], "agent": "ours_stage1", "wall_s": 1.0}))
+            {"protocol": "configs", "filter": filt, "seed": 0, "rows": [r], "agent": "ours_stage1", "wall_s": 1.0}))
     with open(root / "ours_stage1" / "metrics_seed0.csv", "w") as f:
         f.write(",".join(train.COLUMNS) + "\n" + ",".join(["1"] * len(train.COLUMNS)) + "\n")
     notes = tmp_path / "notes.md"
@@ -288,6 +290,7 @@ def test_report_on_a_fake_run_directory(tmp_path):
     configs = text.split("## Table configs")[1].split("## Table config_obst")[0]
     assert configs.index("`configs_certified.json`") < configs.index("`configs_paper.json`")
     assert configs.count("| no obstacles | 50.0% | 25.0% | 25.0% |") == 2
+    assert "| 25.0% | 20.0 | 0.55 |" in configs and "| 25.0% | - | 0.55 |" in configs and "nan" not in configs
     assert "## Table gener" in text and text.split("## Table gener")[1].split("##")[0].count("not run") == 1
     assert (tmp_path / "docs" / "figures" / "repro_curves_stage1.png").exists()
     assert "The stage1 curves in numbers" in text  # its one log row: 1 collision in 1 episode
