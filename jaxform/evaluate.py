@@ -43,6 +43,7 @@ from .safety.shield import filter_actions, init_track, point_velocities
 PROTOCOLS = ("goal", "goal_obstacles", "spath", "configs", "configs_obstacles", "more_obstacles", "generalisation")
 CONTROLLERS = ("dmpc", "heuristic")
 SUCCESS, COLLISION, TIMEOUT = 1, 2, 3
+OUTCOME_NAMES = {0: "not ended", SUCCESS: "success", COLLISION: "collision", TIMEOUT: "timeout"}
 HIT_KINDS = ("wall", "obstacle", "robot")  # bit i of a record's "hit": what the ending collision touched
 N_PATH_TESTS = 120  # 8 paths x 15 start configurations
 
@@ -124,6 +125,15 @@ def closed_loop_step(act: Callable, p: env.EnvParams, fp) -> Callable:
     return step
 
 
+def ending(pp: env.EnvParams, o: dict):
+    """The outcome of a step (SUCCESS, COLLISION, TIMEOUT; 0 if the episode goes on), from closed_loop_step's
+    out; elementwise over a scanned (T,) out too."""
+    info = o["info"]
+    stuck_end = info["stuck"] & pp.stuck_ends
+    reached = info["goal_reached"] if pp.mode == "single" else o["term"] & ~info["collision"] & ~stuck_end
+    return jnp.select([info["collision"], reached, o["done"]], [COLLISION, SUCCESS, TIMEOUT], 0)
+
+
 def run_episodes(keys, act: Callable, p: env.EnvParams, fp, steps: int, path_tests: bool = False):
     """Per-episode records (each (E,)) of `act` under filter `fp`, one episode per key of keys (E,), up to
     each episode's first end."""
@@ -138,9 +148,7 @@ def run_episodes(keys, act: Callable, p: env.EnvParams, fp, steps: int, path_tes
             carry, active, rec = c
             carry, o = step(carry, kk)
             info, done = o["info"], o["done"]
-            stuck_end = info["stuck"] & pp.stuck_ends
-            reached = info["goal_reached"] if pp.mode == "single" else o["term"] & ~info["collision"] & ~stuck_end
-            this = jnp.select([info["collision"], reached, done], [COLLISION, SUCCESS, TIMEOUT], 0)
+            this = ending(pp, o)
             end = active & done
             new = {"outcome": jnp.where(end, this, rec["outcome"]),
                    "length": rec["length"] + active,
@@ -244,15 +252,17 @@ def render_episodes(out_dir: str, act: Callable, protocol: str, p, fp, k: int, s
     for i, case in enumerate(cases(protocol, p, episodes, steps)):
         keys = episode_keys(seed, i, case.episodes)
         for e in range(min(k, case.episodes)):
-            states, horizons, n = replay(keys[e], act, case, fp, e)
+            states, horizons, n, outcome = replay(keys[e], act, case, fp, e)
             name = f"{stem}_{case.label.replace(' ', '_')}_{e}.gif"
             paths.append(render.save_gif(os.path.join(out_dir, name), jax.tree.map(lambda x: x[: n + 1], states),
-                                         case.params, horizons=horizons[:n + 1], every=2))
+                                         case.params, horizons=horizons[:n + 1], every=2,
+                                         end_label=OUTCOME_NAMES[outcome]))
     return paths
 
 
 def replay(key, act, case: Case, fp, i: int):
-    """One evaluation episode, unbatched, with its states (T+1, ...) and filter horizons; n = its length."""
+    """One evaluation episode, unbatched: its states (T+1, ...), filter horizons, the index n of its last
+    state before the end, and its outcome (as run_episodes records it; 0 if it did not end in the steps)."""
     pp = episode_params(case.params, case.path_tests, i)
 
     @jax.jit
@@ -262,13 +272,14 @@ def replay(key, act, case: Case, fp, i: int):
         s = carry[1]
         states = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), s, o["next_state"])
         horizons = o["finfo"]["horizon"]
-        return states, jnp.concatenate([horizons[:1], horizons]), o["done"]
+        return states, jnp.concatenate([horizons[:1], horizons]), o["done"], ending(pp, o)
 
-    states, horizons, dones = go(key)
+    states, horizons, dones, outcomes = go(key)
     dones = np.asarray(dones)
     n = int(np.argmax(dones)) + 1 if dones.any() else case.steps
+    outcome = int(np.asarray(outcomes)[n - 1]) if dones.any() else 0
     # The last state of an ended episode is the auto-reset one: show the one before it.
-    return jax.tree.map(lambda x: np.asarray(x), states), np.asarray(horizons), n - 1 if dones.any() else n
+    return jax.tree.map(lambda x: np.asarray(x), states), np.asarray(horizons), n - 1 if dones.any() else n, outcome
 
 
 def policy_and_sections(run: str, config: Optional[str] = None, overrides=(), checkpoint: Optional[int] = None,

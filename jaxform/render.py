@@ -82,7 +82,11 @@ def draw_state(ax, state: EnvState, p: EnvParams, trail: Optional[np.ndarray] = 
         x, y, th = s.pose[i]
         ax.add_patch(plt.Circle((x, y), p.robot_radius, color=ROBOT_COLOURS[i % 10]))
         ax.plot([x, x + 0.25 * np.cos(th)], [y, y + 0.25 * np.sin(th)], "k-", lw=1.5)
-    ax.set_title(title or f"step {int(s.step)}  d_ref {float(s.d_ref):.2f} m  goals {int(s.goals)}", fontsize=9)
+    ax.set_title(title or state_title(s), fontsize=9)
+
+
+def state_title(s) -> str:
+    return f"step {int(s.step)}  d_ref {float(s.d_ref):.2f} m  goals {int(s.goals)}"
 
 
 def _figure():
@@ -99,15 +103,19 @@ def save_png(path: str, state: EnvState, p: EnvParams, **kw) -> str:
 
 
 def save_gif(path: str, states: EnvState, p: EnvParams, horizons: Optional[np.ndarray] = None,
-             every: int = 1, fps: int = 10, show_rays: bool = True) -> str:
-    """An episode as a GIF. `states` is stacked over time (leading axis T); horizons (T, N, H, 2)."""
+             every: int = 1, fps: int = 10, show_rays: bool = True, end_label: str = "") -> str:
+    """An episode as a GIF. `states` is stacked over time (leading axis T); horizons (T, N, H, 2). The last
+    state is always drawn, every `every`-th before it; end_label (the episode's outcome) ends its title."""
     n_t = int(np.asarray(states.step).shape[0])
     centroids = np.asarray(states.pose)[:, :, :2].mean(1)  # (T, 2)
     fig, ax = _figure()
     frames = []
-    for t in range(0, n_t, every):
+    ts = sorted(set(range(0, n_t, every)) | {n_t - 1})
+    for t in ts:
         hz = None if horizons is None else np.asarray(horizons[t])
-        draw_state(ax, _index(states, t), p, trail=centroids[: t + 1], horizon=hz, show_rays=show_rays)
+        s = _index(states, t)
+        title = f"{state_title(s)}  → {end_label}" if end_label and t == n_t - 1 else ""
+        draw_state(ax, s, p, trail=centroids[: t + 1], horizon=hz, show_rays=show_rays, title=title)
         buf = io.BytesIO()
         fig.savefig(buf, format="png")
         buf.seek(0)

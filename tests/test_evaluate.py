@@ -221,10 +221,26 @@ def test_render_names_its_gifs_after_the_evaluation_and_replays_whole_episodes(t
     label = evaluate.cases("goal", P, 2)[0].label.replace(" ", "_")
     assert gifs == [f"goal_off_{label}_0.gif"]
     # The heuristic needs more than 10 steps, so the episode times out at step 10. The state after it is the
-    # auto-reset one, so states 0..9 are shown, every second one: 0, 2, 4, 6, 8.
+    # auto-reset one, so states 0..9 are shown: every second one, 0, 2, 4, 6, 8, and the last, 9.
     assert json.loads((d / "goal_off.json").read_text())["rows"][0]["timeout"] == 1.0
     with Image.open(d / gifs[0]) as im:
-        assert im.n_frames == 5
+        assert im.n_frames == 6
+
+
+@pytest.mark.parametrize("policy, start, expected", [(straight, "random", evaluate.COLLISION),
+                                                      (stop, "random", evaluate.TIMEOUT),
+                                                      (translate, "in_formation", evaluate.SUCCESS)])
+def test_a_replayed_episode_ends_as_the_evaluation_records_it(policy, start, expected):
+    """The GIFs' replay (its last state and the outcome on its last frame) against run_episodes' records
+    of the same trials."""
+    case = single(episodes=3, steps=300, start=start)
+    act, fp = policy(case.params), FilterParams(mode="off", iterations=2)
+    rec, _ = run(case, act, fp)
+    keys = jax.random.split(jax.random.PRNGKey(0), case.episodes)  # run()'s trials
+    for e in range(case.episodes):
+        states, _, n, outcome = evaluate.replay(keys[e], act, case, fp, e)
+        assert outcome == int(rec["outcome"][e]) and n == int(rec["length"][e]) - 1
+    assert expected in np.asarray(rec["outcome"])
 
 
 def _four_scored_episodes() -> dict:
