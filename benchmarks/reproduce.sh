@@ -5,6 +5,11 @@
 #   bash benchmarks/reproduce.sh                 # the full budget: SEEDS=3, the configs' iterations
 #   SEEDS=1 SCALE=0.25 bash benchmarks/reproduce.sh   # a quarter of the iterations, one seed
 #   JOBS=2 bash benchmarks/reproduce.sh          # two agents training at a time
+#   SMOKE=1 bash benchmarks/reproduce.sh         # the whole pipeline at a toy budget, to check it first
+#
+# SMOKE=1 trains every stage for 200 iterations and evaluates 20 episodes per case (SEEDS defaults to 1,
+# ROOT to runs/smoke_repro), and writes the report and the fine-tune summary into ROOT instead of docs/
+# and benchmarks/results/: every command of a real run, with numbers that mean nothing.
 #
 # Expected run time on the 2-core CPU of docs/ (AMD EPYC, ~40 training iterations/s per seed with the
 # paper's networks, 64 environments): stage 1 = 120k iterations ~ 50 min per seed, stage 2 = 60k ~ 25 min.
@@ -28,12 +33,24 @@
 # are skipped, interrupted ones resume from their latest checkpoint (every train.segment iterations).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-ROOT=${ROOT:-runs/repro}
-SEEDS=${SEEDS:-3}
+SMOKE=${SMOKE:-0}
+if [ "$SMOKE" = 1 ]; then ROOT=${ROOT:-runs/smoke_repro}; SEEDS=${SEEDS:-1}; else ROOT=${ROOT:-runs/repro}; SEEDS=${SEEDS:-3}; fi
 SCALE=${SCALE:-1}
 iters() { python -c "import yaml,sys; c=yaml.safe_load(open('$1'))['train']; s=c['segment']; print(max(s, int(c['iterations']*$SCALE)//s*s))"; }
 I1=$(iters configs/paper_stage1.yaml)
 I2=$(iters configs/paper_stage2.yaml)
+SMOKE_SET=()  # added to every training command
+EV_EPISODES=()  # added to every evaluation
+REPORT=docs/reproduction.md
+SUMMARY=formation_finetune  # benchmarks/results/NAME.json
+if [ "$SMOKE" = 1 ]; then
+  I1=200; I2=200
+  SMOKE_SET=(--set train.segment=200 --set train.eval_episodes=20)
+  EV_EPISODES=(--episodes 20)
+  mkdir -p "$ROOT"
+  REPORT=$ROOT/reproduction.md
+  SUMMARY=$(cd "$ROOT" && pwd)/formation_finetune
+fi
 
 stage() {  # one training run: its name, then the train command's arguments. A run with its final
   # evaluation (eval_goal.json) is done; one with checkpoints only was interrupted, and goes on from its
@@ -46,10 +63,11 @@ stage() {  # one training run: its name, then the train command's arguments. A r
 train() {  # name, then --set overrides shared by both stages
   local name=$1; shift
   stage "${name}_stage1" --config configs/paper_stage1.yaml \
-    --set train.out="$ROOT" --set train.name="${name}_stage1" --set train.seeds="$SEEDS" --set train.iterations="$I1" "$@"
+    --set train.out="$ROOT" --set train.name="${name}_stage1" --set train.seeds="$SEEDS" --set train.iterations="$I1" \
+    "${SMOKE_SET[@]}" "$@"
   stage "${name}_stage2" --config configs/paper_stage2.yaml \
     --set train.out="$ROOT" --set train.name="${name}_stage2" --set train.seeds="$SEEDS" --set train.iterations="$I2" \
-    --set train.init_from="$ROOT/${name}_stage1" "$@"
+    --set train.init_from="$ROOT/${name}_stage1" "${SMOKE_SET[@]}" "$@"
 }
 
 # Each agent: name, then its --set overrides. JOBS=2 trains two agents at a time: on the 2-core CPU
@@ -80,9 +98,9 @@ wait
 # it adds single-goal success or costs it varied with the stage 1 and the seed).
 stage ours_ft_stage2 --config configs/paper_stage2.yaml \
   --set train.out="$ROOT" --set train.name=ours_ft_stage2 --set train.seeds="$SEEDS" --set train.iterations="$I2" \
-  --set train.init_from="$ROOT/ours_stage1" --set env.w_formation_progress=1000
+  --set train.init_from="$ROOT/ours_stage1" --set env.w_formation_progress=1000 "${SMOKE_SET[@]}"
 
-ev() { python -m jaxform.evaluate "$@" --skip-existing; }  # an evaluation finished in an earlier sitting is kept
+ev() { python -m jaxform.evaluate "$@" "${EV_EPISODES[@]}" --skip-existing; }  # an evaluation finished in an earlier sitting is kept
 # The table sims: every trained seed of each agent (the report gives their mean +- sd), GIFs of seed 0.
 evs() { ev "$@"; for s in $(seq 1 $((SEEDS - 1))); do ev "$@" --agent-seed "$s" --render 0; done; }
 for p in goal goal_obstacles spath; do
@@ -98,7 +116,7 @@ for p in goal goal_obstacles spath; do
   ev dmpc --config configs/paper_stage1.yaml --set train.out="$ROOT" --protocol $p --filter off
   evs "$ROOT/ours_ft_stage2" --protocol $p --filter paper
 done
-python benchmarks/eval_summary.py "$ROOT/ours_stage2" "$ROOT/ours_ft_stage2" "$ROOT/ours_fp_stage2" --name formation_finetune \
+python benchmarks/eval_summary.py "$ROOT/ours_stage2" "$ROOT/ours_ft_stage2" "$ROOT/ours_fp_stage2" --name "$SUMMARY" \
   --agent-seeds "$(seq -s, 0 $((SEEDS - 1)))"
 # Our other tables with the certified check and with the paper's filter (the report shows both); GIFs of
 # the five configurations (and, above, of an S-path) come from the certified evaluation.
@@ -117,4 +135,4 @@ for a in ours_stage2 ours_fp_stage2; do
 done
 ev "$ROOT/ours_fp_stage2" --protocol more_obstacles --filter certified
 ev "$ROOT/ours_fp_stage2" --protocol more_obstacles --filter paper
-python -m jaxform.report --root "$ROOT" --out docs/reproduction.md --notes docs/reproduction_notes.md
+python -m jaxform.report --root "$ROOT" --out "$REPORT" --notes docs/reproduction_notes.md
