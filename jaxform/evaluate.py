@@ -43,7 +43,8 @@ from .safety.shield import filter_actions, init_track, point_velocities
 PROTOCOLS = ("goal", "goal_obstacles", "spath", "configs", "configs_obstacles", "more_obstacles", "generalisation")
 CONTROLLERS = ("dmpc", "heuristic")
 SUCCESS, COLLISION, TIMEOUT = 1, 2, 3
-OUTCOME_NAMES = {0: "not ended", SUCCESS: "success", COLLISION: "collision", TIMEOUT: "timeout"}
+# 0: the evaluation's steps ran out before the episode ended, which the tables count as a timeout
+OUTCOME_NAMES = {0: "timeout", SUCCESS: "success", COLLISION: "collision", TIMEOUT: "timeout"}
 HIT_KINDS = ("wall", "obstacle", "robot")  # bit i of a record's "hit": what the ending collision touched
 N_PATH_TESTS = 120  # 8 paths x 15 start configurations
 
