@@ -20,10 +20,9 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from common import setup_host_devices, write_results  # noqa: E402
+from common import best_time, setup_host_devices, write_results  # noqa: E402
 
 SCENARIOS = {
     "stage1": dict(n_robots=3),
@@ -42,15 +41,8 @@ def measure(step_batch, init, batch, steps, repeats):
         carry, outs = jax.lax.scan(body, carry, jax.random.split(key, steps))
         return carry, jnp.sum(outs)
 
-    f = jax.jit(run)
-    t0 = time.perf_counter()
-    jax.block_until_ready(f(jax.random.PRNGKey(1), init))
-    compile_s = time.perf_counter() - t0
-    best = float("inf")
-    for r in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(f(jax.random.PRNGKey(2 + r), init))
-        best = min(best, time.perf_counter() - t0)
+    calls = [(jax.random.PRNGKey(1 + r), init) for r in range(repeats + 1)]
+    compile_s, best = best_time(jax.jit(run), *calls, repeats=repeats)
     return compile_s, batch * steps / best
 
 

@@ -25,10 +25,9 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from common import filter_variant, setup_host_devices, write_results  # noqa: E402
+from common import best_time, filter_variant, setup_host_devices, write_results  # noqa: E402
 
 
 def instances(n, seed, min_dist=0.2):
@@ -102,16 +101,8 @@ def main():
                 sharded = b % ndev == 0 and (solver != "gated" or b % (ndev * fp.gate_group) == 0)
                 if sharded:
                     inputs = jax.device_put(inputs, shard)
-                jax.block_until_ready(f(*inputs))
-                reps = max(3, int(4000 / b))
-                best = float("inf")
-                for _ in range(5):  # best of 5: this shared machine is noisy
-                    t0 = time.perf_counter()
-                    for _ in range(reps):
-                        out = f(*inputs)
-                    jax.block_until_ready(out)
-                    best = min(best, time.perf_counter() - t0)
-                us = best / reps / b * 1e6
+                _, best = best_time(f, tuple(inputs), repeats=5, reps=max(3, int(4000 / b)))
+                us = best / b * 1e6
                 records.append({"solver": solver, "batch": b, "horizon": fp.horizon, "iterations": k, "warm": warm,
                                 "us_per_solve": us, "sharded": sharded,
                                 "ipopt_us_per_solve": ipopt_us, **quality})
@@ -154,12 +145,8 @@ def main():
 
         carry = jax.device_put((obs, state, jnp.zeros((b, 3, fp.horizon, 2))), shard)
         run = jax.jit(lambda c, key: jax.lax.scan(body, c, jax.random.split(key, steps)))
-        lanes = jax.block_until_ready(run(carry, jax.random.PRNGKey(1)))[1]
-        best = float("inf")
-        for r in range(3):
-            t0 = time.perf_counter()
-            jax.block_until_ready(run(carry, jax.random.PRNGKey(2 + r)))
-            best = min(best, time.perf_counter() - t0)
+        lanes = run(carry, jax.random.PRNGKey(1))[1]
+        _, best = best_time(run, *[(carry, jax.random.PRNGKey(2 + r)) for r in range(4)], repeats=3)
         return b * steps * 3 / best, float(jnp.mean(lanes[0])), float(jnp.mean(lanes[1]))
 
     cases = [(spec, opt) for spec in args.env_filter for opt in ((True,) if spec.startswith("exact") else (False, True))]

@@ -29,7 +29,7 @@ step() { local limit=$1; shift; echo "== $(date +%T) [$limit s] $*"; timeout "$l
   step "${T[3]}" python -m jaxform.train --config configs/paper_stage1.yaml --set train.out=/tmp/gpu_runs \
     --set train.name=stage1_seeds3 --set train.seeds=3 --set train.iterations=$IT --set train.segment=$SEG \
     --set train.eval_episodes=100
-  python benchmarks/train_rate.py /tmp/gpu_runs/stage1_seeds3 --name gpu_train_rate
+  python -m jaxform.seeds rate /tmp/gpu_runs/stage1_seeds3 --name gpu_train_rate
 } 2>&1 | tee "$OUT/gpu_checks.log"
 cp benchmarks/results/gpu_*.json "$OUT/" 2>/dev/null
 ls -l "$OUT"

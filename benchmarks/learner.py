@@ -12,18 +12,7 @@ import sys
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from common import write_results  # noqa: E402
-
-
-def timed(f, *args, reps=10):
-    import jax
-
-    jax.block_until_ready(f(*args))
-    t0 = time.perf_counter()
-    for _ in range(reps):
-        out = f(*args)
-    jax.block_until_ready(out)
-    return (time.perf_counter() - t0) / reps
+from common import best_time, write_results  # noqa: E402
 
 
 def main():
@@ -41,7 +30,7 @@ def main():
     # This machine's dense float32 matmul throughput, measured now.
     a = jnp.ones((1024, 1024), jnp.float32)
     mm = jax.jit(lambda x: x @ x)
-    matmul_gflops = 2 * 1024 ** 3 / timed(mm, a, reps=20) / 1e9
+    matmul_gflops = 2 * 1024 ** 3 / best_time(mm, (a,), repeats=3, reps=20)[1] / 1e9
     print(f"dense matmul: {matmul_gflops:.1f} GFLOP/s")
 
     records = []
@@ -56,7 +45,7 @@ def main():
         upd = jax.jit(lambda l, bt, key: masac.update(l, bt, key, c, bounds)[0])
         flops = upd.lower(learner, batch, jax.random.PRNGKey(2)).compile().cost_analysis()
         flops = (flops[0] if isinstance(flops, list) else flops).get("flops", float("nan"))
-        dt = timed(upd, learner, batch, jax.random.PRNGKey(2), reps=20)
+        dt = best_time(upd, (learner, batch, jax.random.PRNGKey(2)), repeats=3, reps=20)[1]
         r = {"batch": b, "updates_per_s": 1.0 / dt, "gflop_per_update": flops / 1e9, "matmul_gflops": matmul_gflops,
              "fraction_of_peak": flops / dt / 1e9 / matmul_gflops}
         records.append(r)

@@ -7,30 +7,9 @@
 #   JOBS=2 bash benchmarks/reproduce.sh          # two agents training at a time
 #   SMOKE=1 bash benchmarks/reproduce.sh         # the whole pipeline at a toy budget, to check it first
 #
-# SMOKE=1 trains every stage for 200 iterations and evaluates 20 episodes per case (SEEDS defaults to 1,
-# ROOT to runs/smoke_repro), and writes the report and the fine-tune summary into ROOT instead of docs/
-# and benchmarks/results/: every command of a real run, with numbers that mean nothing.
-#
-# Expected run time on the 2-core CPU of docs/ (AMD EPYC, ~40 training iterations/s per seed with the
-# paper's networks, 64 environments): stage 1 = 120k iterations ~ 50 min per seed, stage 2 = 60k ~ 25 min.
-# Seven trained agents x 2 stages x 3 seeds ~ 7 x 75 min x 3 ~ 26 h, plus evaluation (~1 h, of which the
-# table sims' ~30 min repeat for each further seed, and ~1 h more for the ten more_obstacles evaluations of
-# the prediction at the end, 390-460 s each as measured alone, 830-850 s with three jobs sharing the
-# cores). With
-# SEEDS=1 SCALE=0.25 JOBS=2 about 2 h, ~35 min more for ours_fp (1,299 s + 771 s, two trainings sharing
-# the cores, on another 2-core machine) and ~40 min for ours_ft's stage 2 (2,423 s with two other
-# trainings sharing the cores, on the Intel Xeon of the notes' fine-tune). Measured for
-# docs/reproduction.md, the quarter-budget agents took 18 (MADDPG) to 51 (ours) min each with 2-3
-# trainings sharing the cores, ~1 h 50 min in all.
-# On a GPU the seeds vmap at little extra cost. With SEEDS=3 the seeds vmap on the CPU too: the 2-core
-# AMD EPYC trained "ours" stage 1 at ~8.4 iterations/s for the 3 seeds (30k in 3,568 s, runs/s18), so a
-# 3-seed stage 1 at the full budget is ~4 h alone. With JOBS=2 (runs/full3, ours and ours_nofilter stage 1
-# side by side, 2026-12-18) ran at 6.0 and 6.3 iterations/s for their 3 seeds (benchmarks/train_rate.py),
-# ~12.3 together: 1.46x one job, so a 3-seed stage 1 pair takes ~5.5 h; ours' stage 2 (60k, 3 seeds) took
-# 9,699 s beside ours_nofilter's. The full budget at SEEDS=3 JOBS=2 is then ~28-30 h of training (the
-# MADDPG agents train faster) and 3-4 h of evaluation. Keep ROOT on a disk that outlives the machine.
-# Stopped at any point (a session's end, Ctrl-C), the script starts again where it was: finished runs
-# are skipped, interrupted ones resume from their latest checkpoint (every train.segment iterations).
+# SMOKE=1: 200 iterations per stage, 20 episodes per case, into runs/smoke_repro (docs/ untouched).
+# Full budget, SEEDS=3 JOBS=2, on the 2-core CPU of docs/: ~28-30 h of training, 3-4 h of evaluation.
+# Stopped at any point, it starts again where it was: finished runs are skipped, interrupted ones resume.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SMOKE=${SMOKE:-0}
@@ -42,21 +21,19 @@ I2=$(iters configs/paper_stage2.yaml)
 SMOKE_SET=()  # added to every training command
 EV_EPISODES=()  # added to every evaluation
 REPORT=docs/reproduction.md
-SUMMARY=formation_finetune  # benchmarks/results/NAME.json
 if [ "$SMOKE" = 1 ]; then
   I1=200; I2=200
   SMOKE_SET=(--set train.segment=200 --set train.eval_episodes=20)
   EV_EPISODES=(--episodes 20)
   mkdir -p "$ROOT"
   REPORT=$ROOT/reproduction.md
-  SUMMARY=$(cd "$ROOT" && pwd)/formation_finetune
 fi
 
-stage() {  # one training run: its name, then the train command's arguments. A run with its final
-  # evaluation (eval_goal.json) is done; one with checkpoints only was interrupted, and goes on from its
+stage() {  # one training run: its name, then the train command's arguments. A run with its end-of-training
+  # check (eval/goal_<filter>.json) is done; one with checkpoints only was interrupted, and goes on from its
   # latest (with its own config.yaml); the script can be stopped and started again at any point.
   local dir="$ROOT/$1"; shift
-  if [ -f "$dir/eval_goal.json" ]; then return; fi
+  if compgen -G "$dir/eval/goal_*.json" > /dev/null; then return; fi
   if [ -d "$dir/checkpoints" ]; then python -m jaxform.train --resume "$dir"; else python -m jaxform.train "$@"; fi
 }
 
@@ -116,23 +93,11 @@ for p in goal goal_obstacles spath; do
   ev dmpc --config configs/paper_stage1.yaml --set train.out="$ROOT" --protocol $p --filter off
   evs "$ROOT/ours_ft_stage2" --protocol $p --filter paper
 done
-python benchmarks/eval_summary.py "$ROOT/ours_stage2" "$ROOT/ours_ft_stage2" "$ROOT/ours_fp_stage2" --name "$SUMMARY" \
-  --agent-seeds "$(seq -s, 0 $((SEEDS - 1)))"
 # Our other tables with the certified check and with the paper's filter (the report shows both); GIFs of
 # the five configurations (and, above, of an S-path) come from the certified evaluation.
 for p in configs configs_obstacles more_obstacles generalisation; do
   ev "$ROOT/ours_stage2" --protocol $p --filter certified --render "$([ "$p" = configs ] && echo 1 || echo 0)"
   ev "$ROOT/ours_stage2" --protocol $p --filter paper
 done
-# Beyond the paper: the filter with the oracle's velocities among dynamic obstacles (the notes and
-# docs/safety.md, "Prediction and the dodge"; ~7 min per line on the 2-core CPU).
-for a in ours_stage2 ours_fp_stage2; do
-  for f in certified paper; do
-    ev "$ROOT/$a" --protocol more_obstacles --filter $f --set filter.prediction=oracle
-  done
-  ev "$ROOT/$a" --protocol more_obstacles --filter certified --set filter.prediction=oracle --set filter.nmpc_prediction=false
-  ev "$ROOT/$a" --protocol more_obstacles --filter certified --set filter.prediction=scan  # the robot's own scans
-done
 ev "$ROOT/ours_fp_stage2" --protocol more_obstacles --filter certified
-ev "$ROOT/ours_fp_stage2" --protocol more_obstacles --filter paper
-python -m jaxform.report --root "$ROOT" --out "$REPORT" --notes docs/reproduction_notes.md
+python -m jaxform.report --root "$ROOT" --out "$REPORT"

@@ -34,14 +34,14 @@ def main(argv=None) -> int:
                     "(default time_to_result[_FILTER]); a different run under the same name replaces it")
     args = ap.parse_args(argv)
 
-    from jaxform import train
+    from jaxform import checkpoint
     from jaxform.evaluate import evaluate_run
 
-    sections = train.load_sections(args.run)
+    sections = checkpoint.load_sections(args.run)
     tc = sections["train"]
     with open(os.path.join(args.run, "metrics_seed0.csv")) as f:
         wall = {int(float(r["iteration"])): float(r["wall_s"]) for r in csv.DictReader(f)}
-    its = sorted(int(x) for x in os.listdir(train.policy_dir(args.run)) if x.isdigit())[:: args.every]
+    its = sorted(int(x) for x in os.listdir(checkpoint.policy_dir(args.run)) if x.isdigit())[:: args.every]
     if args.iterations:
         its = [i for i in its if i in set(args.iterations)]
     # Merge with an earlier call on the same run and filter (evaluate more policies later).

@@ -136,8 +136,7 @@ def load(path: str, overrides=()) -> Dict[str, Any]:
 
 def overlay(path: str) -> list:
     """A config file (some sections, some keys) as 'section.key=value' overrides, for `--overlay`: a named
-    set of keys to lay over a run's or a config's, such as configs/dodge_scan.yaml. Checked like `--set`
-    when loaded."""
+    set of keys to lay over a run's or a config's, checked like `--set` when loaded."""
     out = []
     for section, values in _read(path).items():
         if not isinstance(values, dict):

@@ -18,12 +18,13 @@ import json
 import math
 import os
 import platform
-import re
 import shutil
 import sys
 from typing import Optional
 
 import numpy as np
+
+from .results import overrides_tag, seed_tag
 
 # Table sims rows: (label, agent, filter at evaluation). Agents trained without the filter are
 # evaluated without it, as in the paper.
@@ -69,18 +70,6 @@ def agent_dir(root: str, agent: str) -> Optional[str]:
         if os.path.isdir(d):
             return d
     return None
-
-
-def seed_tag(agent_seed: int) -> str:
-    """The part of an evaluation's file names that names the trained seed: none for seed 0, so that a
-    one-seed run's files keep their names; `_seedS` otherwise."""
-    return f"_seed{agent_seed}" if agent_seed else ""
-
-
-def overrides_tag(overrides) -> str:
-    """The part of an evaluation's file names that names its `--set` overrides, so that results with
-    overrides do not replace the plain ones: `_KEY=VALUE` each, characters unsafe in a file name as `-`."""
-    return "".join("_" + re.sub(r"[^A-Za-z0-9._=-]", "-", o) for o in overrides)
 
 
 def read_eval(run: str, protocol: str, filt: str, agent_seed: int = 0, overrides=()) -> Optional[dict]:
@@ -224,15 +213,10 @@ def rows_table(res: Optional[dict], paper: Optional[dict] = None, key=lambda r: 
 
 
 def provenance(root: str) -> list:
-    """Every evaluation file with its command inputs and wall-clock, and every training run's budget."""
-    lines = ["| file | agent | protocol | filter | episodes | seed | wall (s) |", "|---|---|---|---|---|---|---|"]
-    for path in sorted(glob.glob(os.path.join(root, "*", "eval", "*.json"))):
-        with open(path) as f:
-            r = json.load(f)
-        n = sum(row["episodes"] for row in r.get("rows", []))
-        lines.append(f"| {os.path.relpath(path, root)} | {r.get('agent', '')} | {r['protocol']} | {r['filter']} | "
-                     f"{n} | {r['seed']} | {r.get('wall_s', float('nan')):.0f} |")
-    lines += ["", "| training run | seeds | env steps | iterations | wall (s) |", "|---|---|---|---|---|"]
+    """The evaluation files' count (each JSON names its inputs and wall-clock) and every training run's budget."""
+    n = len(glob.glob(os.path.join(root, "*", "eval", "*.json")))
+    lines = [f"{n} evaluation files under `{root}/*/eval/` (each JSON keeps its protocol, filter, episodes, seed and "
+             "wall-clock).", "", "| training run | seeds | env steps | iterations | wall (s) |", "|---|---|---|---|---|"]
     for run in sorted(glob.glob(os.path.join(root, "*_stage*"))):
         t = training_summary(run)
         if t:
@@ -312,7 +296,11 @@ def machine() -> str:
     return f"{cpu_name()}, {os.cpu_count()} cores, {platform.platform()}, jax {jax.__version__} ({jax.default_backend()})"
 
 
-def report(root: str, out: str, notes: Optional[str] = None) -> str:
+# The hand-written part of the page starts at this heading; regenerating the page keeps it as it is.
+HAND_WRITTEN = "## Where we differ from the paper, and why"
+
+
+def report(root: str, out: str) -> str:
     fig_dir = os.path.join(os.path.dirname(os.path.abspath(out)), "figures")
     ours = agent_dir(root, "ours")
     parts = [
@@ -356,9 +344,11 @@ def report(root: str, out: str, notes: Optional[str] = None) -> str:
         f"Final agent used for \"Ours\": `{ours or NOT_RUN}`.",
         "",
     ]
-    if notes and os.path.exists(notes):
-        with open(notes) as f:
-            parts += ["", f.read()]
+    if os.path.exists(out):
+        with open(out) as f:
+            old = f.read()
+        if HAND_WRITTEN in old:
+            parts += [old[old.index(HAND_WRITTEN):].rstrip("\n"), ""]
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     with open(out, "w") as f:
         f.write("\n".join(parts))
@@ -370,12 +360,11 @@ def main(argv=None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--root", default="runs/repro")
     ap.add_argument("--out", default="docs/reproduction.md")
-    ap.add_argument("--notes", default="docs/reproduction_notes.md", help="hand-written discussion appended")
     args = ap.parse_args(argv)
     if not os.path.isdir(args.root):
         print(f"error: --root: no directory {args.root}", file=sys.stderr)
         return 2
-    print(f"results: {os.path.abspath(report(args.root, args.out, args.notes))}")
+    print(f"results: {os.path.abspath(report(args.root, args.out))}")
     return 0
 
 

@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import csv
 import os
-import shutil
 import sys
 import time
 from typing import Any
@@ -26,10 +25,12 @@ import yaml
 from flax import struct
 
 from . import buffer as rb
+from . import checkpoint as ck
 from . import config as cfg_mod
-from . import env
-from .agents import maddpg, masac
-from .safety.shield import filter_actions, init_track, point_velocities, restart_track
+from . import env, episodes, results
+from .agents import algorithm
+from .policy import actor_fn
+from .safety.shield import filter_actions
 from .train_config import TrainConfig
 
 
@@ -51,7 +52,6 @@ class TrainState:
     env_state: Any  # EnvState batched over E
     obs: jax.Array  # (E, N, D)
     warm: jax.Array  # (E, N, T, 2) filter warm starts
-    track: Any  # tracker.Track batched over E (filter.prediction: scan), else None
     episodes: Episodes
     key: jax.Array
     iteration: jax.Array
@@ -67,13 +67,8 @@ def init_state(key, sections) -> TrainState:
                "next_obs": jnp.zeros((n, d)), "done": jnp.zeros(())}
     episodes = Episodes(*(jnp.zeros((tc.envs,)) for _ in range(6)))  # distinct buffers (donation)
     return TrainState(learner, rb.init(example, tc.buffer_size), env_state, obs,
-                      jnp.zeros((tc.envs, n, fp.horizon, 2)), init_track(fp, p, env_state, obs), episodes, k_run,
+                      jnp.zeros((tc.envs, n, fp.horizon, 2)), episodes, k_run,
                       jnp.zeros((), jnp.int32))
-
-
-def algorithm(ac: masac.AgentConfig):
-    """The learner module: masac (ours, or the MASAC baseline with critic: central) or maddpg."""
-    return maddpg if ac.algorithm == "maddpg" else masac
 
 
 def make_iteration(sections):
@@ -89,9 +84,7 @@ def make_iteration(sections):
         a_rand = jax.random.uniform(k_rand, a_pi.shape, minval=lo, maxval=hi)
         a_rl = jnp.where(ts.buffer.size < tc.warmup, a_rand, a_pi)
         # 2. the safety filter, on what each robot perceives
-        vel, track = point_velocities(fp, p, ts.env_state, ts.obs, ts.track)  # None unless filter.prediction is set
-        a_safe, warm, finfo = filter_actions(fp, p, ts.env_state.pose, ts.obs, a_rl, ts.warm, vel, track)  # all E x N robots at once
-        track = finfo.pop("track", track)  # with filter.dodge_hold: the hold moved on
+        a_safe, warm, finfo = filter_actions(fp, p, ts.env_state.pose, ts.obs, a_rl, ts.warm)  # all E x N robots at once
         # 3. step the environments (the reward penalises a_rl's deviation from a_safe)
         obs2, env_state, reward, term, trunc, info = jax.vmap(env.step, (0, 0, 0, None, 0))(
             jax.random.split(k_step, tc.envs), ts.env_state, a_safe, p, a_rl)
@@ -122,8 +115,7 @@ def make_iteration(sections):
                    "filter_overflow": jnp.mean(finfo["overflow"]), **losses}  # gated solver: engaged, no exact slot
         e = jax.tree.map(lambda x: jnp.where(done, 0.0, x), e)
         warm = jnp.where(done[:, None, None, None], 0.0, warm)
-        track = restart_track(fp, p, track, done, env_state, obs2)
-        ts = TrainState(learner, buf, env_state, obs2, warm, track, e, key, ts.iteration + 1)
+        ts = TrainState(learner, buf, env_state, obs2, warm, e, key, ts.iteration + 1)
         return ts, metrics
 
     return iteration
@@ -184,82 +176,11 @@ def write_metrics(run_dir, metrics, tc: TrainConfig, start_iter: int, wall: floa
                             loss("filter_overflow")])
 
 
-def checkpoint_dir(run_dir: str) -> str:
-    return os.path.abspath(os.path.join(run_dir, "checkpoints"))
-
-
-def _flat(tree) -> dict:
-    """{path: leaf} of the non-empty leaves: orbax refuses zero-size arrays (empty obstacle slots)."""
-    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
-    return {jax.tree_util.keystr(k): v for k, v in leaves if np.size(v) > 0}
-
-
-def save(run_dir: str, ts: TrainState, keep: int = 0):
-    """An orbax checkpoint of the full training state, named by its iteration, and a small one of the
-    actors alone (`policies/<iteration>`, kept for every segment, for evaluating the learning curve).
-    With keep > 0 only the latest `keep` full checkpoints stay (each holds the replay buffer)."""
-    import orbax.checkpoint as ocp
-
-    it = str(int(np.asarray(ts.iteration)[0]))
-    with ocp.StandardCheckpointer() as ck:
-        ck.save(os.path.join(checkpoint_dir(run_dir), it), _flat(ts), force=True)
-        ck.save(os.path.join(policy_dir(run_dir), it), ts.learner.actor, force=True)
-    if keep > 0:
-        d = checkpoint_dir(run_dir)
-        for old in sorted((int(x) for x in os.listdir(d) if x.isdigit()))[:-keep]:
-            shutil.rmtree(os.path.join(d, str(old)))
-
-
-def policy_dir(run_dir: str) -> str:
-    return os.path.abspath(os.path.join(run_dir, "policies"))
-
-
-def latest_checkpoint(run_dir: str) -> str | None:
-    d = checkpoint_dir(run_dir)
-    if not os.path.isdir(d):
-        return None
-    steps = sorted(int(x) for x in os.listdir(d) if x.isdigit())
-    return os.path.join(d, str(steps[-1])) if steps else None
-
-
-def restore(path: str, like: TrainState) -> TrainState:
-    """The state saved at `path`, with `like`'s structure (and its empty leaves)."""
-    import orbax.checkpoint as ocp
-
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _flat(like))
-    with ocp.StandardCheckpointer() as ck:
-        saved = ck.restore(path, abstract)
-    paths, treedef = jax.tree_util.tree_flatten_with_path(like)
-    return jax.tree_util.tree_unflatten(treedef, [saved.get(jax.tree_util.keystr(k), v) for k, v in paths])
-
-
-def restore_learner(path: str, sections):
-    """Only the learner (networks, optimisers, temperature) of the full checkpoint at `path`, saved by a
-    run with `sections`. Nothing else is read or allocated: at 3 seeds the replay buffers alone are ~4 GB,
-    and restoring the whole state for its learner ran a 24 GB machine out of memory."""
-    import orbax.checkpoint as ocp
-
-    like = jax.eval_shape(lambda: init_seeds(sections))
-    abstract = {k: v for k, v in _flat(like).items() if k.startswith(".learner")}  # _flat's keys, as saved
-    with ocp.PyTreeCheckpointer() as ck:
-        saved = ck.restore(path, args=ocp.args.PyTreeRestore(
-            item=abstract, restore_args=ocp.checkpoint_utils.construct_restore_args(abstract), partial_restore=True))
-    paths, treedef = jax.tree_util.tree_flatten_with_path(like.learner)
-    keys = [".learner" + jax.tree_util.keystr(k) for k, _ in paths]
-    return jax.tree_util.tree_unflatten(treedef, [jnp.asarray(saved[k]) if k in saved else jnp.zeros(v.shape, v.dtype)
-                                                  for k, (_, v) in zip(keys, paths)])
-
-
-def load_sections(run_dir: str):
-    with open(os.path.join(run_dir, "config.yaml")) as f:
-        return cfg_mod.load_dict(cfg_mod.yaml_load(f))
-
-
 def init_seeds(sections) -> TrainState:
     tc = sections["train"]
     keys = jax.random.split(jax.random.PRNGKey(tc.seed), tc.seeds)
     # Compiled: op by op, the resets' rejection sampling and the networks' inits took 22 s for
-    # configs/smoke.yaml on a 2-core CPU, against 5 s compiled (benchmarks/startup.py).
+    # configs/smoke.yaml on a 2-core CPU, against 5 s compiled.
     return jax.jit(jax.vmap(lambda k: init_state(k, sections)))(keys)
 
 
@@ -271,17 +192,17 @@ def train(sections, run_dir: str, resume: bool = False, progress: bool = True, l
         yaml.safe_dump(cfg_mod.to_dict(sections), f, sort_keys=False)
     ts = init_seeds(sections)
     if tc.init_from:
-        src = latest_checkpoint(tc.init_from)
+        src = ck.latest_checkpoint(tc.init_from)
         if src is None:
             raise cfg_mod.ConfigError("train.init_from", f"no checkpoint in {tc.init_from}")
         # The source run's own structure (its scenario may have other obstacle slots); only its
         # agents are taken: stage 2 starts from stage 1's agents (paper V).
-        ts = ts.replace(learner=restore_learner(src, load_sections(tc.init_from)))
+        ts = ts.replace(learner=ck.restore_learner(src, ck.load_sections(tc.init_from)))
     prior_wall = 0.0
     if resume:
-        src = latest_checkpoint(run_dir)
+        src = ck.latest_checkpoint(run_dir)
         if src is not None:
-            ts = restore(src, ts)
+            ts = ck.restore(src, ts)
             prior_wall = _wall_so_far(run_dir, int(np.asarray(ts.iteration)[0]))
     # Restored arrays are committed to their device, fresh ones are not, and the two lower to different
     # programs: commit both, so that a resumed run builds the fresh run's program (and the persistent
@@ -313,10 +234,23 @@ def train(sections, run_dir: str, resume: bool = False, progress: bool = True, l
         start = int(np.asarray(ts.iteration)[0])
         ts, metrics = segment(ts)
         write_metrics(run_dir, metrics, tc, start, time.perf_counter() - t0, log_every)
-        save(run_dir, ts, tc.keep_checkpoints)
+        ck.save(run_dir, ts, tc.keep_checkpoints)
     if progress:
         print()
     return ts
+
+
+def end_of_training_check(ts: TrainState, sections, run_dir: str) -> dict:
+    """Seed 0's actor, from the final state in memory, on `train.eval_episodes` single-goal trials under
+    the run's filter: written to RUN/eval/goal_<filter>.json as `python -m jaxform.evaluate RUN` writes it."""
+    tc, fp = sections["train"], sections["filter"]
+    act = actor_fn(jax.tree.map(lambda x: x[0], ts.learner.actor), sections)
+    t0 = time.perf_counter()
+    res = episodes.evaluate(act, "goal", sections["env"], fp, tc.eval_episodes, 0, tc.eval_steps)
+    res.update(wall_s=round(time.perf_counter() - t0, 2), agent=run_dir, checkpoint=None, agent_seed=0,
+               overlays=[], overrides=[])
+    res["paths"] = results.write(results.eval_stem(run_dir, "goal", fp.mode), res)
+    return res
 
 
 # The small default run, found from the package so that `python -m jaxform.train` works from any directory
@@ -330,7 +264,7 @@ def main(argv=None) -> int:
     ap.add_argument("--config", default=DEFAULT_CONFIG, help="YAML config (default: the repository's configs/smoke.yaml)")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     ap.add_argument("--overlay", action="append", default=[], metavar="FILE",
-                    help="a config file of keys to lay over --config's, before --set (configs/dodge_scan.yaml)")
+                    help="a config file of keys to lay over --config's, before --set")
     ap.add_argument("--resume", metavar="RUN", help="continue the run in this directory")
     args = ap.parse_args(argv)
     try:
@@ -338,7 +272,7 @@ def main(argv=None) -> int:
             if args.set or args.overlay:
                 raise cfg_mod.ConfigError("--resume", f"a resumed run keeps its own config ({args.resume}/config.yaml); "
                                           "--set and --overlay would be ignored")
-            sections = load_sections(args.resume)
+            sections = ck.load_sections(args.resume)
             run_dir = args.resume
         else:
             sections = cfg_mod.load(args.config, [o for path in args.overlay for o in cfg_mod.overlay(path)] + args.set)
@@ -349,18 +283,18 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
-    train(sections, run_dir, resume=bool(args.resume))
+    ts = train(sections, run_dir, resume=bool(args.resume))
     wall = time.perf_counter() - t0
-    from .evaluate import evaluate_goal
-
-    res = evaluate_goal(run_dir, episodes=sections["train"].eval_episodes)
+    res = end_of_training_check(ts, sections, run_dir)
+    row = res["rows"][0]
     of = f" of seed 0 (of {sections['train'].seeds}; the others: `python -m jaxform.evaluate RUN --agent-seed S`)" \
         if sections["train"].seeds > 1 else ""
-    print(f"trained in {wall:.0f} s; single-goal trials{of}: success {res['success']:.1%}, "
-          f"collision {res['collision']:.1%}, timeout {res['timeout']:.1%}")
-    print(f"results: {os.path.abspath(run_dir)} (config.yaml, metrics_seed*.csv, checkpoints/, eval_goal.json)")
+    print(f"trained in {wall:.0f} s; single-goal trials{of}: success {row['success']:.1%}, "
+          f"collision {row['collision']:.1%}, timeout {row['timeout']:.1%}, "
+          f"final formation error {row['final_formation_error_m']:.2f} m")
+    print(f"results: {os.path.abspath(run_dir)} (config.yaml, metrics_seed*.csv, checkpoints/, policies/, "
+          f"eval/{os.path.basename(res['paths'][0])})")
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -5,7 +5,7 @@ import sys
 
 # Compiling was ~95% of this suite's time on a 2-core CPU: its programs compile for seconds and run for
 # milliseconds. XLA's quick settings (LLVM unoptimised, the classic CPU emitters) compile configs/smoke.yaml's
-# segment 2x faster, then run it 2.6x slower (benchmarks/startup.py --xla-quick), and take the suite from
+# segment 2x faster, then run it 2.6x slower (docs/notes.md, Speed), and take the suite from
 # 1,045 s to 369 s on a 2-core CPU. They change how fast the code runs; a 16-environment, 200-step
 # closed loop under the certified check gave the same events, step by step, either way (floats may
 # differ in their last bits, which the tests' tolerances allow). JAXFORM_TEST_XLA=default compiles as

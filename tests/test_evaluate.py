@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxform import config, env, evaluate
+from jaxform import env, episodes, evaluate, protocols
 from jaxform.agents.dmpc import controller
 from jaxform.env.observation import column, observe, scan
 from jaxform.safety.params import FilterParams
@@ -50,14 +50,14 @@ def translate(p):
 
 
 def run(case, act, fp=OFF, key=0):
-    fn = jax.jit(lambda keys: evaluate.run_episodes(keys, act, case.params, fp, case.steps, case.path_tests))
+    fn = jax.jit(lambda keys: episodes.run_episodes(keys, act, case.params, fp, case.steps, case.path_tests))
     rec = fn(jax.random.split(jax.random.PRNGKey(key), case.episodes))
-    return rec, evaluate.summarise(case, rec)
+    return rec, episodes.summarise(case, rec)
 
 
 def single(episodes=8, steps=300, **kw):
-    c = evaluate.cases("goal", P, episodes, steps)[0]
-    return evaluate.Case(c.label, c.params.replace(**kw), episodes, steps)
+    c = protocols.cases("goal", P, episodes, steps)[0]
+    return protocols.Case(c.label, c.params.replace(**kw), episodes, steps)
 
 
 def test_a_policy_that_drives_into_the_wall_collides_every_time():
@@ -82,7 +82,7 @@ def test_a_policy_that_reaches_the_target_succeeds_and_its_times_are_episode_len
     out = np.asarray(rec["outcome"])
     assert row["collision"] == 0.0  # the certified filter
     assert row["success"] >= 0.8
-    ok = out == evaluate.SUCCESS
+    ok = out == episodes.SUCCESS
     assert row["time_s"] == pytest.approx(np.mean(np.asarray(rec["length"])[ok]) * P.dt, rel=1e-6)
     assert row["success"] + row["collision"] + row["timeout"] == pytest.approx(1.0)
 
@@ -104,9 +104,9 @@ def test_records_match_an_unbatched_replay_step_by_step():
             obs, s, _, term, trunc, info = step(kk, s, act(obs))
             form.append(float(info["formation_error"]))
             if bool(term | trunc):
-                want = (evaluate.COLLISION if bool(info["collision"]) else
-                        evaluate.SUCCESS if bool(info["goal_reached"]) else evaluate.TIMEOUT)
-                hit = [bool(np.any(info[f"collision_{k}"])) for k in evaluate.HIT_KINDS]
+                want = (episodes.COLLISION if bool(info["collision"]) else
+                        episodes.SUCCESS if bool(info["goal_reached"]) else episodes.TIMEOUT)
+                hit = [bool(np.any(info[f"collision_{k}"])) for k in episodes.HIT_KINDS]
                 break
         assert int(rec["outcome"][e]) == want
         assert [bool(int(rec["hit"][e]) >> i & 1) for i in range(3)] == hit
@@ -115,13 +115,13 @@ def test_records_match_an_unbatched_replay_step_by_step():
 
 
 def test_spath_counts_target_timeouts_and_goals():
-    case = evaluate.cases("spath", P, 4)[0]
+    case = protocols.cases("spath", P, 4)[0]
     rec, row = run(case, circle(P))
     goals, timeouts = np.asarray(rec["goals"]), np.asarray(rec["target_timeouts"])
     # Circling never gets stuck: every target is either reached (by chance) or times out.
     np.testing.assert_array_equal(goals + timeouts, case.params.path_len)
     assert timeouts.sum() >= 3 * case.params.path_len
-    np.testing.assert_array_equal(np.asarray(rec["outcome"]), evaluate.SUCCESS)  # the path was completed
+    np.testing.assert_array_equal(np.asarray(rec["outcome"]), episodes.SUCCESS)  # the path was completed
     never = timeouts == case.params.path_len
     np.testing.assert_array_equal(np.asarray(rec["length"])[never], case.params.path_len * case.params.target_steps)
     assert row["goals_reached"] == pytest.approx(goals.sum() / (4 * case.params.path_len))
@@ -132,28 +132,28 @@ def test_spath_counts_target_timeouts_and_goals():
     np.testing.assert_array_equal(np.asarray(rec["target_timeouts"]), case.params.path_len)
     np.testing.assert_array_equal(np.asarray(rec["goals"]), 0)
     np.testing.assert_array_equal(np.asarray(rec["length"]), case.params.path_len * case.params.target_steps)
-    np.testing.assert_array_equal(np.asarray(rec["outcome"]), evaluate.SUCCESS)
+    np.testing.assert_array_equal(np.asarray(rec["outcome"]), episodes.SUCCESS)
     assert row["stuck"] == 1.0 and row["goals_reached"] == 0.0
     # The formation translating along the path reaches targets; every test is a different path/start.
-    case = evaluate.Case(case.label, case.params, 8, case.steps, True)
+    case = protocols.Case(case.label, case.params, 8, case.steps, True)
     rec, row = run(case, translate(P), FilterParams(mode="certified", iterations=5))
     assert row["goals_reached"] > 0.25 and row["collisions_per_test"] == 0.0
     assert np.all(np.asarray(rec["goals"]) + np.asarray(rec["target_timeouts"]) <= case.params.path_len)
 
 
 def test_protocols_cover_the_papers_tables():
-    labels = {p: [c.label for c in evaluate.cases(p, P)] for p in evaluate.PROTOCOLS}
-    assert [c.episodes for c in evaluate.cases("goal", P)] == [1000]
-    assert evaluate.cases("spath", P)[0].episodes == 120
+    labels = {p: [c.label for c in protocols.cases(p, P)] for p in protocols.PROTOCOLS}
+    assert [c.episodes for c in protocols.cases("goal", P)] == [1000]
+    assert protocols.cases("spath", P)[0].episodes == 120
     assert labels["configs"] == ["in_formation", "three_corners", "centerline", "collinear", "face_to_face"]
     assert labels["more_obstacles"] == ["4 static", "5 static", "6 static", "7 static", "8 static", "3 dynamic",
                                         "4 dynamic"]
-    assert [c.params.n_robots for c in evaluate.cases("generalisation", P)] == [3, 4, 5, 6, 7, 8]
-    for p in evaluate.PROTOCOLS:
-        for c in evaluate.cases(p, P):
+    assert [c.params.n_robots for c in protocols.cases("generalisation", P)] == [3, 4, 5, 6, 7, 8]
+    for p in protocols.PROTOCOLS:
+        for c in protocols.cases(p, P):
             env.check_env_params(c.params)
     with pytest.raises(ValueError, match="protocol"):
-        evaluate.cases("nope", P)
+        protocols.cases("nope", P)
 
 
 @pytest.mark.parametrize("radius, turn", [(2.0, 0.0), (3.0, 0.8)])
@@ -218,7 +218,7 @@ def test_render_names_its_gifs_after_the_evaluation_and_replays_whole_episodes(t
                           "--set", f"train.out={tmp_path}"]) == 0
     d = tmp_path / "heuristic" / "eval"
     gifs = sorted(p.name for p in d.glob("*.gif"))
-    label = evaluate.cases("goal", P, 2)[0].label.replace(" ", "_")
+    label = protocols.cases("goal", P, 2)[0].label.replace(" ", "_")
     assert gifs == [f"goal_off_{label}_0.gif"]
     # The heuristic needs more than 10 steps, so the episode times out at step 10. The state after it is the
     # auto-reset one, so states 0..9 are shown: every second one, 0, 2, 4, 6, 8, and the last, 9.
@@ -227,9 +227,9 @@ def test_render_names_its_gifs_after_the_evaluation_and_replays_whole_episodes(t
         assert im.n_frames == 6
 
 
-@pytest.mark.parametrize("policy, start, expected", [(straight, "random", evaluate.COLLISION),
-                                                      (stop, "random", evaluate.TIMEOUT),
-                                                      (translate, "in_formation", evaluate.SUCCESS)])
+@pytest.mark.parametrize("policy, start, expected", [(straight, "random", episodes.COLLISION),
+                                                      (stop, "random", episodes.TIMEOUT),
+                                                      (translate, "in_formation", episodes.SUCCESS)])
 def test_a_replayed_episode_ends_as_the_evaluation_records_it(policy, start, expected):
     """The GIFs' replay (its last state and the outcome on its last frame) against run_episodes' records
     of the same trials."""
@@ -238,21 +238,56 @@ def test_a_replayed_episode_ends_as_the_evaluation_records_it(policy, start, exp
     rec, _ = run(case, act, fp)
     keys = jax.random.split(jax.random.PRNGKey(0), case.episodes)  # run()'s trials
     for e in range(case.episodes):
-        states, _, n, outcome = evaluate.replay(keys[e], act, case, fp, e)
+        states, _, n, outcome = episodes.replay(keys[e], act, case, fp, e)
         assert outcome == int(rec["outcome"][e]) and n == int(rec["length"][e]) - 1
     assert expected in np.asarray(rec["outcome"])
+
+
+def test_final_formation_error_by_hand():
+    """final_quarter_mean by hand: steps floor(3L/4) .. L-1 of an episode of L steps."""
+    x = jnp.arange(10.0)
+    assert float(episodes.final_quarter_mean(x, jnp.int32(8))) == pytest.approx(6.5)  # steps 6, 7
+    assert float(episodes.final_quarter_mean(x, jnp.int32(10))) == pytest.approx(8.0)  # steps 7, 8, 9
+    assert float(episodes.final_quarter_mean(x, jnp.int32(1))) == pytest.approx(0.0)  # the one step
+
+
+def test_final_formation_error_of_a_scripted_episode():
+    """The recorded formation errors (whole episode, last quarter) against the replayed poses, measured with
+    numpy: mean over robots and their two ring neighbours of | |p_i - p_j| - d_ref |. The robots circle at
+    different phases, so the error changes along the episode and the two means differ."""
+    case = single(episodes=2, steps=80, start="random", max_steps=1000)  # 80 steps, none of them an end
+
+    def act(obs):  # each robot its own turn rate: the triangle deforms as they drive
+        w = jnp.linspace(-0.6, 0.6, obs.shape[0])
+        return jnp.stack([jnp.full(obs.shape[:1], 0.15), w], -1)
+
+    fp = FilterParams(mode="off", iterations=2)
+    rec, row = run(case, act, fp)
+    assert np.all(np.asarray(rec["outcome"]) == 0)  # no episode ended: the replay's poses are all the episode's
+    keys = jax.random.split(jax.random.PRNGKey(0), case.episodes)
+    for e in range(case.episodes):
+        states, _, n, _ = episodes.replay(keys[e], act, case, fp, e)
+        length = int(rec["length"][e])
+        pos = np.asarray(states.pose)[1:length + 1, :, :2]  # (L, N, 2) after each step
+        d_ref = float(np.asarray(states.d_ref)[0])
+        err = np.mean([np.abs(np.linalg.norm(pos - np.roll(pos, k, 1), axis=-1) - d_ref) for k in (1, -1)], 0).mean(-1)
+        assert float(rec["formation_error"][e]) == pytest.approx(err.mean(), abs=1e-4)
+        assert float(rec["final_formation_error"][e]) == pytest.approx(err[(3 * length) // 4:].mean(), abs=1e-4)
+        assert abs(err.mean() - err[(3 * length) // 4:].mean()) > 1e-3  # the test can tell them apart
+    assert row["final_formation_error_m"] == pytest.approx(float(np.mean(rec["final_formation_error"])))
 
 
 def _four_scored_episodes() -> dict:
     """One goal-protocol row from four episodes: 2 successes, 1 collision (an obstacle and a robot), 1
     stuck timeout."""
-    case = evaluate.cases("goal", P, 4)[0]
+    case = protocols.cases("goal", P, 4)[0]
     rec = {"outcome": np.array([1, 1, 2, 3]), "length": np.array([100, 300, 50, 500]), "goals": np.zeros(4, int),
            "target_timeouts": np.zeros(4, int), "stuck": np.array([False, False, False, True]),
            "hit": np.array([0, 0, 6, 0]),  # the collision touched an obstacle and a robot
-           "formation_error": np.array([0.2, 0.4, 1.0, 0.6]), "interventions": np.zeros(4),
+           "formation_error": np.array([0.2, 0.4, 1.0, 0.6]), "final_formation_error": np.array([0.1, 0.3, 0.8, 0.4]),
+           "interventions": np.zeros(4),
            "min_clearance": np.array([0.3, 0.2, 0.1, 0.5]), "return": np.array([1.0, 2.0, -3.0, 4.0])}
-    return evaluate.summarise(case, rec)
+    return episodes.summarise(case, rec)
 
 
 def test_report_on_a_fake_run_directory(tmp_path):
@@ -263,6 +298,7 @@ def test_report_on_a_fake_run_directory(tmp_path):
     assert row["success"] == 0.5 and row["collision"] == 0.25 and row["timeout"] == 0.25
     assert (row["collision_wall"], row["collision_obstacle"], row["collision_robot"]) == (0.0, 0.25, 0.25)
     assert row["time_s"] == pytest.approx(20.0) and row["formation_error_m"] == pytest.approx(0.55)
+    assert row["final_formation_error_m"] == pytest.approx(0.4)
     for agent, filt in (("ours_stage1", "paper"), ("dmpc", "off")):
         d = root / agent / "eval"
         d.mkdir(parents=True)
@@ -274,9 +310,10 @@ def test_report_on_a_fake_run_directory(tmp_path):
             {"protocol": "configs", "filter": filt, "seed": 0, "rows": [r], "agent": "ours_stage1", "wall_s": 1.0}))
     with open(root / "ours_stage1" / "metrics_seed0.csv", "w") as f:
         f.write(",".join(train.COLUMNS) + "\n" + ",".join(["1"] * len(train.COLUMNS)) + "\n")
-    notes = tmp_path / "notes.md"
-    notes.write_text("## Where we differ\nhand-written\n")
-    out = report.report(str(root), str(tmp_path / "docs" / "reproduction.md"), str(notes))
+    page = tmp_path / "docs" / "reproduction.md"
+    page.parent.mkdir()
+    page.write_text("# old generated part\nstale\n" + report.HAND_WRITTEN + "\nhand-written\n")
+    out = report.report(str(root), str(page))
     text = open(out).read()
     ours = next(line for line in text.splitlines() if line.startswith("| **Ours**"))
     assert "50.0% (99.5%)" in ours and "25.0% (0%)" in ours and "not run" in ours
@@ -289,16 +326,18 @@ def test_report_on_a_fake_run_directory(tmp_path):
     d.mkdir(parents=True)
     (d / "goal_certified.json").write_text(json.dumps({"protocol": "goal", "filter": "certified", "seed": 0,
                                                        "rows": [row], "agent": "ours_fp_stage1", "wall_s": 3.0}))
-    text2 = open(report.report(str(root), str(tmp_path / "docs2" / "reproduction.md"), str(notes))).read()
+    text2 = open(report.report(str(root), str(tmp_path / "docs2" / "reproduction.md"))).read()
     fp = [line for line in text2.splitlines() if line.startswith("| **Ours, formation shaping")]
     assert len(fp) == 2 and "50.0% (99.5%)" in fp[1] and "50.0%" not in fp[0]  # the certified row has it
-    assert "ours_stage1/eval/goal_paper.json" in text and "hand-written" in text
+    # the hand-written part is kept as it was, once, and the old generated part is replaced
+    assert text.count("hand-written") == 1 and "stale" not in text and "hand-written" not in text2
+    assert "4 evaluation files under" in text  # goal_paper, goal_off (dmpc), configs_certified, configs_paper
     # A second trained seed's evaluation (`--agent-seed 1`) turns the row into the mean ± sd over seeds,
     # by hand: success (0.5 + 0.7) / 2 = 60.0%, sd 10.0; collisions 25% in both.
     (root / "ours_stage1" / "eval" / "goal_paper_seed1.json").write_text(json.dumps(
         {"protocol": "goal", "filter": "paper", "seed": 0, "rows": [dict(row, success=0.7, timeout=0.05)],
          "agent": "ours_stage1", "agent_seed": 1, "wall_s": 3.0}))
-    text3 = open(report.report(str(root), str(tmp_path / "docs3" / "reproduction.md"), str(notes))).read()
+    text3 = open(report.report(str(root), str(tmp_path / "docs3" / "reproduction.md"))).read()
     ours3 = next(line for line in text3.splitlines() if line.startswith("| **Ours**"))
     assert ours3.startswith("| **Ours** (2 seeds) | 60.0 ± 10.0% (99.5%) | 25.0 ± 0.0% (0%) | 15.0 ± 10.0% (0.5%) |")
     assert "not run" in ours3 and "mean ± sd over the trained seeds" in text3
@@ -346,12 +385,10 @@ def test_curve_table_by_hand(tmp_path):
     assert rows[0][2:] == ["2.00 ± 1.00", "0.50 ± 0.00", "0.0"]  # a's first row: no collision yet
 
 
-def test_eval_summary_on_a_fake_run_directory(tmp_path, capsys, bench_module):
-    """benchmarks/eval_summary.py: the sims cells and the stuck share of each run, "not run" where an
-    evaluation is missing, and the records written with the machine and the command."""
-    from jaxform import train
-
-    eval_summary = bench_module("eval_summary")
+def test_seeds_sims_on_a_fake_run_directory(tmp_path, capsys):
+    """python -m jaxform.seeds sims: the sims cells of each run and seed, "not run" where an evaluation is
+    missing, the mean ± sd over seeds, and the records written with the machine and the command."""
+    from jaxform import seeds, train
 
     row = _four_scored_episodes()
     run = tmp_path / "ft_stage2"
@@ -360,164 +397,55 @@ def test_eval_summary_on_a_fake_run_directory(tmp_path, capsys, bench_module):
     (run / "eval" / "goal_paper.json").write_text(json.dumps({"rows": [row]}))
     with open(run / "metrics_seed0.csv", "w") as f:
         f.write(",".join(train.COLUMNS) + "\n" + ",".join(["2000"] * len(train.COLUMNS)) + "\n")
-    path = eval_summary.main([str(run), "--name", str(tmp_path / "summary")])
-    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith(f"| {run} |"))
-    assert "| 1000 | 2k it, 2000 s | 50.0% / 25.0% / 25.0% | not run / not run / not run |" in line
-    assert line.endswith("| 25.0%, not run | 0.55, not run |")
+    path = seeds.main(["sims", str(run), "--name", str(tmp_path / "summary")])
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith(f"{run}, seed 0: "))
+    assert line.startswith(f"{run}, seed 0: 50.0% | 25.0% | 25.0% | not run")
     doc = json.load(open(path))
+    assert doc["records"][0]["shaping"]["w_formation_progress"] == 1000.0
+    assert doc["records"][0]["training"]["iteration"] == 2000
     assert doc["records"][0]["rows"]["goal"]["success"] == 0.5 and doc["records"][0]["rows"]["spath"] is None
     assert doc["machine"]["jax"] and doc["command"].startswith("python")
     with pytest.raises(SystemExit, match="no config.yaml"):
-        eval_summary.main([str(tmp_path / "missing")])
+        seeds.main(["sims", str(tmp_path / "missing")])
     # Two trained seeds: a row each and their mean ± population sd, by hand: success (0.5 + 0.7) / 2 = 0.6,
     # sd 0.1; the S-path is "not run" since no seed has it.
     (run / "eval" / "goal_paper_seed1.json").write_text(json.dumps({"rows": [dict(row, success=0.7, timeout=0.05)]}))
-    path = eval_summary.main([str(run), "--name", str(tmp_path / "seeds"), "--agent-seeds", "0,1"])
+    path = seeds.main(["sims", str(run), "--name", str(tmp_path / "seeds"), "--agent-seeds", "0,1"])
     out = capsys.readouterr().out.splitlines()
-    assert [x.split(" | ")[0] for x in out if x.startswith(f"| {run}")] == [
-        f"| {run}, seed 0", f"| {run}, seed 1", f"| {run}, seeds 0,1: mean ± sd"]
-    assert "| 60.0 ± 10.0% / 25.0 ± 0.0% / 15.0 ± 10.0% | not run | not run | 25.0 ± 0.0%, not run |" in out[-2]
+    assert [x.split(":")[0] for x in out if x.startswith(f"{run}")] == [f"{run}, seed 0", f"{run}, seed 1"]
     sp = json.load(open(path))["spread"][0]
     assert sp["agent_seeds"] == [0, 1] and sp["mean_sd"]["goal"]["success"] == pytest.approx([0.6, 0.1])
     assert sp["mean_sd"]["spath"] is None
     with pytest.raises(SystemExit, match="agent-seeds"):
-        eval_summary.main([str(run), "--agent-seeds", "0,x"])
+        seeds.main(["sims", str(run), "--agent-seeds", "0,x"])
     # --set reads the evaluation run with that override (the file name jaxform.evaluate gives it), not the plain one.
     (run / "eval" / "goal_paper_seed1_filter.solver=exact.json").write_text(json.dumps({"rows": [dict(row, success=0.9)]}))
-    doc = json.load(open(eval_summary.main([str(run), "--name", str(tmp_path / "exact"), "--agent-seeds", "1",
-                                            "--set", "filter.solver=exact"])))
+    doc = json.load(open(seeds.main(["sims", str(run), "--name", str(tmp_path / "exact"), "--agent-seeds", "1",
+                                     "--set", "filter.solver=exact"])))
     assert doc["records"][0]["rows"]["goal"]["success"] == 0.9 and doc["records"][0]["overrides"] == ["filter.solver=exact"]
     assert doc["records"][0]["rows"]["goal_obstacles"] is None
 
 
-def test_case_summary_over_seeds_by_hand(tmp_path, capsys, bench_module):
-    """benchmarks/case_summary.py: each case's mean ± population sd over the seeds' evaluation files (with an
-    override's file name), and a clear error for a seed that was not evaluated."""
-    case_summary = bench_module("case_summary")
+def test_seeds_cases_by_hand(tmp_path, capsys):
+    """python -m jaxform.seeds cases: each case's mean ± population sd over the seeds' evaluation files (with
+    an override's file name), and a clear error for a seed that was not evaluated."""
+    from jaxform import seeds
 
     run = tmp_path / "r"
     (run / "eval").mkdir(parents=True)
     for tag, succ in (("", (0.5, 0.9)), ("_seed1", (0.7, 0.5))):
         rows = [{"case": c, "success": x, "collision": 0.1, "timeout": 0.9 - x} for c, x in zip(("3 dynamic", "4 dynamic"), succ)]
-        (run / "eval" / f"more_obstacles_certified{tag}_filter.prediction=oracle.json").write_text(json.dumps({"rows": rows}))
-    args = [str(run), "--protocol", "more_obstacles", "--set", "filter.prediction=oracle", "--name", str(tmp_path / "cs")]
-    rec = json.load(open(case_summary.main(args + ["--agent-seeds", "0,1"])))["records"][0]
+        (run / "eval" / f"more_obstacles_certified{tag}_filter.solver=exact.json").write_text(json.dumps({"rows": rows}))
+    (run / "config.yaml").write_text("env: {}\n")
+    args = ["cases", str(run), "--protocol", "more_obstacles", "--set", "filter.solver=exact", "--name", str(tmp_path / "cs")]
+    rec = json.load(open(seeds.main(args + ["--agent-seeds", "0,1"])))["records"][0]
     # (0.5 + 0.7) / 2 = 0.6, sd 0.1; (0.9 + 0.5) / 2 = 0.7, sd 0.2
     assert rec["cases"]["3 dynamic"]["success_mean_sd"] == pytest.approx([0.6, 0.1])
     assert rec["cases"]["4 dynamic"]["success_mean_sd"] == pytest.approx([0.7, 0.2])
     assert rec["cases"]["4 dynamic"]["timeout"] == pytest.approx([0.0, 0.4])
-    assert "| 3 dynamic | 60.0 ± 10.0% (50.0, 70.0) |" in capsys.readouterr().out
+    assert "| 3 dynamic | success 60.0 ± 10.0%" in capsys.readouterr().out
     with pytest.raises(SystemExit, match=r"seed\(s\) \[2\]"):
-        case_summary.main(args + ["--agent-seeds", "0,2"])
-    # --overlay FILE reads the files an evaluation with that overlay wrote: its name, then the overrides
-    (run / "eval" / "more_obstacles_certified_dodge_scan.json").write_text(json.dumps({"rows": [
-        {"case": "3 dynamic", "success": 0.25, "collision": 0.0, "timeout": 0.75}]}))
-    rec = json.load(open(case_summary.main([str(run), "--protocol", "more_obstacles", "--overlay", os.path.join(CONFIGS, "dodge_scan.yaml"),
-                                            "--name", str(tmp_path / "cs")])))["records"][0]
-    assert rec["cases"]["3 dynamic"]["success_mean_sd"] == pytest.approx([0.25, 0.0])
-
-
-def test_dodge_hits_classes_by_hand(bench_module):
-    """benchmarks/dodge_hits.py: each episode that ends with an obstacle hit gets its class from the trace
-    (at the wall, driven there by a dodge or not; after a bounce; unseen; caught), and the others none."""
-    dodge_hits = bench_module("dodge_hits")
-
-    E, T, N, M = 5, 60, 3, 2
-    tr = {"pose": np.zeros((E, T, N, 3)), "fallback": np.zeros((E, T, N), int), "dyn_pos": np.full((E, T, M, 2), 2.0),
-          "dyn_vel": np.full((E, T, M, 2), 0.2), "dyn_r": np.full((E, T, M), 0.2), "seen": np.ones((E, T, N, M), int),
-          "given": np.ones((E, T, N, M), int), "hit": np.zeros((E, T, N), bool), "done": np.zeros((E, T), bool),
-          "vel_err": np.full((E, T, N, M), 0.05),  # per step, the summed error of the velocities given
-          "dyn_mask": np.ones((E, T, M), bool)}
-    # the second slot: inactive, at the origin (nearer than the first to every hit robot), but in episode 3
-    # active, 2.8 m beyond robot 1's centre at the hit
-    tr["dyn_mask"][:, :, 1] = False
-    tr["dyn_pos"][:, :, 1] = 0.0
-    tr["dyn_mask"][3, :, 1], tr["dyn_pos"][3, :, 1] = True, [0.35, 3.0]
-    for e in range(1, E):  # episode 0 times out unhit; the others end at step 50 with robot 1 hit
-        tr["done"][e, 50] = tr["hit"][e, 50, 1] = True
-    # 1 and 2: robot 1 drives east to 0.3 m from the wall, one step of it within 0.45 m a dodge in 1 only
-    for e in (1, 2):
-        tr["pose"][e, :, 1, 0] = np.minimum(4.0 + 0.05 * np.arange(T), 4.7)
-    tr["fallback"][1, 12, 1] = 3  # the step from 4.60 to 4.65 m (0.35 m from the wall)
-    tr["fallback"][2, 9, 1] = 3  # the step from 4.45 to 4.50 m, 0.5 m from it: too far to count
-    tr["dyn_vel"][3, 30:, 0, 0] = -0.2  # 3: the obstacle turned back off a wall 20 steps before
-    tr["given"][4, 20:] = 0  # 4: the last 30 of its 40 steps seen, no velocity given
-    tr["pose"][3, :, 1, 0] = 0.01 * np.minimum(np.arange(T), 35)  # 3: robot 1 stops at step 35, 1.5 s before the hit
-    tr["fallback"][3, [5, 20, 42], 1] = 3  # dodges at steps 5 (before the window), 20 (3 s before) and 42
-    recs = dodge_hits.classify(tr, arena_half=5.0)
-    assert [(r["episode"], r["class"], r["by_dodge"]) for r in recs] == [
-        (1, "wall", True), (2, "wall", False), (3, "bounce", False), (4, "unseen", False)]
-    assert recs[0]["wall_m"] == pytest.approx(0.3) and recs[0]["robot"] == 1
-    assert recs[2]["still_s"] == pytest.approx(1.5) and recs[2]["dodge_lead_s"] == pytest.approx(3.0)
-    # steps 10..50: dodges at 20 and 42, each followed by the policy's action (fallback 0)
-    assert recs[2]["dodge_share"] == pytest.approx(2 / 41, abs=1e-3) and recs[2]["back_to_policy"] == 2
-    assert recs[3]["dodge_share"] == 0.0 and recs[3]["back_to_policy"] == 0
-    assert recs[3]["still_s"] == pytest.approx(5.0) and recs[3]["dodge_lead_s"] is None and recs[3]["other_m"] is None
-    assert recs[0]["still_s"] == pytest.approx(3.6)  # at 4.7 m from step 14 on
-    assert [r["obstacle"] for r in recs] == [0, 0, 0, 0]  # never the inactive slot
-    assert recs[2]["other_m"] == pytest.approx(2.8) and recs[0]["other_m"] is None
-    assert recs[2]["vel_err_mps"] == pytest.approx(0.05)
-    tr["vel_err"][1, 30:, 1] = 0.25  # window steps 10..50: 20 at 0.05, 21 at 0.25
-    assert dodge_hits.classify(tr, arena_half=5.0)[0]["vel_err_mps"] == pytest.approx((20 * 0.05 + 21 * 0.25) / 41, abs=1e-3)
-    tr["given"][4, 20:] = 1
-    assert dodge_hits.classify(tr, arena_half=5.0)[3]["class"] == "caught"
-
-
-def test_dodge_hits_traces_give_the_oracle_its_true_velocities(bench_module):
-    """dodge_hits.traces: the velocities the dodge is given on a moving body's returns are compared with
-    the body's own; with the oracle's (filter.prediction=oracle) they are the body's, error 0."""
-    dodge_hits = bench_module("dodge_hits")
-    variants = bench_module("dodge_ablation").VARIANTS
-
-    act, sections, _ = evaluate.policy_and_sections("heuristic", overrides=variants["rays_3s"])
-    fp = sections["filter"].replace(mode="certified", iterations=3)
-    i, case = next((i, c) for i, c in enumerate(evaluate.cases("more_obstacles", sections["env"], 2, 40))
-                   if c.label == "4 dynamic")
-    tr = dodge_hits.traces(act, case, fp, 0, i)
-    assert tr["given"].sum() > 10  # the robots saw moving bodies and the dodge got their velocities
-    assert tr["vel_err"].sum() / tr["given"].sum() < 1e-4
-
-
-def test_dodge_presets_are_the_benchmarked_settings(bench_module, tmp_path):
-    """configs/dodge_scan.yaml and dodge_oracle.yaml, laid over the defaults (config.overlay), give the
-    certified filter with exactly the dodge settings the 3-seed figures of docs/safety.md were measured with
-    (benchmarks/common.py); a bad overlay is a clear error naming the key or the file."""
-    common = bench_module("common")
-    for name, kw in (("dodge_scan", {**common.SCAN_RAYS_3S, **common.BOX, **common.TURNS, **common.HOLD}),
-                     ("dodge_oracle", {**common.ORACLE_RAYS_3S, **common.BOX, **common.TURNS, **common.HOLD})):
-        path = os.path.join(CONFIGS, f"{name}.yaml")
-        sections = config.load_dict({}, config.overlay(path))
-        assert sections["filter"] == FilterParams(mode="certified", **kw), name
-        assert sections["env"] == env.EnvParams() and config.overlay_tag(path) == name
-        # laid over a training config, it changes the filter only, and --set still goes last
-        stage2 = config.load(os.path.join(CONFIGS, "paper_stage2.yaml"))
-        over = config.load(os.path.join(CONFIGS, "paper_stage2.yaml"), config.overlay(path) + ["filter.dodge_hold=0"])
-        assert over["env"] == stage2["env"] and over["filter"] == stage2["filter"].replace(mode="certified", **{**kw, "dodge_hold": 0})
-    bad = tmp_path / "bad.yaml"
-    bad.write_text("filter:\n  dodge_hld: 5\n")
-    with pytest.raises(config.ConfigError, match="filter.dodge_hld: unknown key"):
-        config.load_dict({}, config.overlay(str(bad)))
-    bad.write_text("filter: [1, 2]\n")
-    with pytest.raises(config.ConfigError, match="bad.yaml: filter: expected a mapping"):
-        config.overlay(str(bad))
-    bad.write_text("- filter\n")
-    with pytest.raises(config.ConfigError, match="must be a mapping of sections"):
-        config.overlay(str(bad))
-
-
-def test_dodge_benchmarks_state_each_setting_once(bench_module):
-    """dodge_ablation's --set overrides are made from the same FilterParams fields dodge.py uses
-    (common.filter_overrides): loaded as a config, each variant gives exactly those fields."""
-    ablation = bench_module("dodge_ablation")
-    assert set(ablation.VARIANTS) == set(ablation.SETTINGS)
-    for name, kw in ablation.SETTINGS.items():
-        fp = config.load_dict({}, overrides=ablation.VARIANTS[name])["filter"]
-        assert fp == config.load_dict({})["filter"].replace(**kw), name
-        assert all(getattr(fp, k) == v and type(getattr(fp, k)) is type(getattr(FilterParams(), k)) for k, v in kw.items()), name
-    assert ablation.VARIANTS["scan_rays_3s_box_turns_bounce"][-3:] == [
-        "filter.dodge_box=true", "filter.dodge_turns=[5,10,15,20]", "filter.dodge_bounce=true"]
-    dodge = bench_module("dodge")
-    assert dodge.PREDICTIONS["scan_rays_box_turns_bounce"] == ablation.SETTINGS["scan_rays_3s_box_turns_bounce"]
+        seeds.main(args + ["--agent-seeds", "0,2"])
 
 
 def test_reproduce_script_skips_finished_runs_and_resumes_interrupted_ones(tmp_path):
@@ -533,7 +461,8 @@ def test_reproduce_script_skips_finished_runs_and_resumes_interrupted_ones(tmp_p
     (fake / "python").chmod(0o755)
     root = tmp_path / "root"
     (root / "done" / "checkpoints").mkdir(parents=True)
-    (root / "done" / "eval_goal.json").write_text("{}")
+    (root / "done" / "eval").mkdir()
+    (root / "done" / "eval" / "goal_paper.json").write_text("{}")
     (root / "cut" / "checkpoints").mkdir(parents=True)
     body = stage + "for r in done cut new; do stage $r --config c.yaml --set train.name=$r; done\n"
     subprocess.run(["bash", "-c", body], check=True, env={**os.environ, "ROOT": str(root), "PATH": f"{fake}:{os.environ['PATH']}"})

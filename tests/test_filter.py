@@ -111,7 +111,7 @@ def test_against_ipopt(solver, n):
     assert np.mean(agree) >= 0.9
     if solver == "exact":
         assert np.percentile(gaps, 95) <= 1e-2
-    # A cold solve kept from an earlier call (benchmarks/filter_variants.py) gives the same comparison.
+    # A cold solve kept from an earlier call gives the same comparison.
     kept = ref.solve(x1[0], a_rl[0], pts[0]) + (0.0,)
     assert ref.compare(x1[0], a_rl[0], pts[0], a_jax[0], j_jax[0], cold=kept)[:3] == out[0][:3]
 
@@ -272,8 +272,8 @@ def test_gated_config_errors_name_the_key():
 
 
 def test_gated_solver_against_ipopt_on_closed_loop_problems():
-    """The gated solver on 300 problems recorded in its own closed loop (`benchmarks/filter_closed_loop.py
-    --save 300`: the stage-2 agent with the paper filter, each warm start its own shifted solution),
+    """The gated solver on 300 problems recorded in its own closed loop (the stage-2 agent with the paper
+    filter, each warm start its own shifted solution; the recording script is in git history),
     solved as one batch so that its exact lane is compacted as in training. The drawn instances above
     engage most robots, which overflows its slots by design; this is the distribution it is built for."""
     import os

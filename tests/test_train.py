@@ -110,7 +110,7 @@ def runs(tmp_path_factory):
     xdist group, so one worker builds them): each training program compile costs ~15 s."""
     root = tmp_path_factory.mktemp("runs")
     traces = []
-    real_iteration, real_save = train.make_iteration, train.save
+    real_iteration, real_save = train.make_iteration, train.ck.save
 
     def counting(sections):
         it = real_iteration(sections)
@@ -131,7 +131,7 @@ def runs(tmp_path_factory):
         a = train.train(full, str(root / "a"), progress=False)
     n_traces = len(traces)
     with pytest.MonkeyPatch.context() as mp, pytest.raises(KeyboardInterrupt):
-        mp.setattr(train, "save", interrupted)
+        mp.setattr(train.ck, "save", interrupted)
         train.train(full, str(root / "b"), progress=False)
     t = time.perf_counter()
     b = train.train(full, str(root / "b"), resume=True, progress=False)
@@ -181,7 +181,7 @@ def test_stage_two_starts_from_stage_ones_agents(runs):
 
 @pytest.mark.xdist_group("runs")
 def test_policy_load_and_goal_evaluation(runs):
-    from jaxform import evaluate, policy
+    from jaxform import checkpoint, evaluate, policy
 
     root = runs[0]
     run = str(root / "a")
@@ -191,18 +191,25 @@ def test_policy_load_and_goal_evaluation(runs):
     # One full checkpoint kept, the actors of every segment kept.
     assert os.listdir(root / "a" / "checkpoints") == ["4"]
     assert sorted(os.listdir(root / "a" / "policies")) == ["2", "4"]
-    latest, _ = policy.load_params(run, seed=1)
-    at4, _ = policy.load_params(run, seed=1, checkpoint=4)
-    seed0, _ = policy.load_params(run, seed=0)
+    latest, _ = checkpoint.load_actor(run, seed=1)
+    at4, _ = checkpoint.load_actor(run, seed=1, checkpoint=4)
+    seed0, _ = checkpoint.load_actor(run, seed=0)
     for x, y in zip(jax.tree.leaves(latest), jax.tree.leaves(at4)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert not all(np.array_equal(np.asarray(x), np.asarray(y))
                    for x, y in zip(jax.tree.leaves(latest), jax.tree.leaves(seed0)))  # seeds differ
     with pytest.raises(FileNotFoundError, match="iteration 3"):
-        policy.load_params(run, checkpoint=3)
-    res = evaluate.evaluate_goal(run, episodes=8, steps=20)
-    assert res["success"] + res["collision"] + res["timeout"] == pytest.approx(1.0)
-    assert os.path.exists(root / "a" / "eval_goal.json")
+        checkpoint.load_actor(run, checkpoint=3)
+    # The end-of-training check (the final state's actor, in memory) is written where `python -m
+    # jaxform.evaluate RUN` writes it, with the same rows as that evaluation of the saved checkpoint.
+    sections = checkpoint.load_sections(run)
+    res = train.end_of_training_check(runs[1], sections, run)
+    assert res["paths"][0] == str(root / "a" / "eval" / "goal_paper.json")
+    row = json.load(open(res["paths"][0]))["rows"][0]
+    assert row["success"] + row["collision"] + row["timeout"] == pytest.approx(1.0)
+    assert 0.0 <= row["final_formation_error_m"] and row["episodes"] == 4
+    again = evaluate.evaluate_run(run, "goal", 4, steps=20, write=False)["rows"][0]
+    assert {k: again[k] for k in ("success", "formation_error_m", "return")} == {k: row[k] for k in ("success", "formation_error_m", "return")}
     # --set applies on top of the run's config (it used to be ignored for run directories), and names its file.
     _, sections, _ = evaluate.policy_and_sections(run, overrides=["filter.iterations=3", "env.n_robots=5"])
     assert sections["filter"].iterations == 3 and sections["env"].n_robots == 5
@@ -227,12 +234,12 @@ def test_policy_load_and_goal_evaluation(runs):
 def test_evaluate_each_trained_seed(runs, capsys):
     """--agent-seed S evaluates the actor of trained seed S into files of its own; a seed the run does not
     have is a clear error, before anything compiles."""
-    from jaxform import evaluate, policy
+    from jaxform import checkpoint, evaluate, policy
 
     run = str(runs[0] / "a")
     obs = jax.random.normal(jax.random.PRNGKey(3), (5, 52))
     acts = [evaluate.policy_and_sections(run, agent_seed=s)[0](obs) for s in (0, 1)]
-    want = policy.actor_fn(policy.load_params(run, seed=1)[0], policy.load_params(run)[1])(obs)
+    want = policy.actor_fn(checkpoint.load_actor(run, seed=1)[0], checkpoint.load_actor(run)[1])(obs)
     np.testing.assert_array_equal(np.asarray(acts[1]), np.asarray(want))
     assert not np.allclose(np.asarray(acts[0]), np.asarray(acts[1]))
     args = [run, "--episodes", "4", "--steps", "5", "--filter", "off"]
@@ -244,7 +251,7 @@ def test_evaluate_each_trained_seed(runs, capsys):
     assert evaluate.main(args + ["--agent-seed", "2"]) == 2
     assert "agent_seed: " in (err := capsys.readouterr().err) and "2 trained seeds (0 to 1), got 2" in err
     with pytest.raises(config.ConfigError, match=r"seed: .* has 2 trained seeds \(0 to 1\), got -1"):
-        policy.load_params(run, seed=-1)
+        checkpoint.load_actor(run, seed=-1)
     with pytest.raises(config.ConfigError, match="agent_seed"):
         evaluate.policy_and_sections("dmpc", agent_seed=1)
 
@@ -263,9 +270,9 @@ def test_bad_train_config_fails_before_compiling(tmp_path, monkeypatch, capsys):
     assert train.main(["--set", "train.envz=3"]) == 2
     assert "train.envz: unknown key" in capsys.readouterr().err
     bad = tmp_path / "bad.yaml"
-    bad.write_text("filter:\n  dodge_hold: 5\n")  # the hold needs a prediction: caught before compiling
+    bad.write_text("filter:\n  iterations: 0\n")  # caught before compiling
     assert train.main(["--overlay", str(bad)]) == 2
-    assert "filter.dodge_hold: needs filter.prediction" in capsys.readouterr().err
+    assert "filter.iterations: must be at least 1" in capsys.readouterr().err
     assert train.main(["--resume", str(tmp_path), "--set", "train.iterations=8"]) == 2
     assert "a resumed run keeps its own config" in capsys.readouterr().err
 
@@ -299,10 +306,10 @@ def test_plot_draws_mean_and_std_over_seeds(tmp_path):
     assert os.path.getsize(out) > 1000
 
 
-def test_seed_summary_on_fake_metrics(tmp_path, bench_module):
-    """benchmarks/seed_summary.py: each seed's collisions in all, per half and in the first row, its
+def test_seeds_training_on_fake_metrics(tmp_path):
+    """python -m jaxform.seeds training: each seed's collisions in all, per half and in the first row, its
     tail formation error and the episodes until the smoothed error is below 1.0 m, computed by hand."""
-    seed_summary = bench_module("seed_summary")
+    from jaxform import seeds
 
     run = tmp_path / "fake_stage1"
     run.mkdir()
@@ -312,7 +319,8 @@ def test_seed_summary_on_fake_metrics(tmp_path, bench_module):
         rows += [",".join(str(v) for v in (1000 * (i + 1), 64000 * (i + 1), 10, -5, 1, fe[i], c, 0, 0, 1, 1, 0.2, i, 0))
                  for i, c in enumerate(collisions)]
         (run / f"metrics_seed{s}.csv").write_text("\n".join(rows) + "\n")
-    path = seed_summary.main([str(run), "--name", str(tmp_path / "summary")])
+    (run / "config.yaml").write_text("env: {}\n")
+    path = seeds.main(["training", str(run), "--name", str(tmp_path / "summary")])
     rec = json.load(open(path))["records"][0]
     # Five rows: the first half is rows 0-1, the second rows 2-4.
     assert [(x["collisions"], x["collisions_first_half"], x["collisions_second_half"], x["collisions_first_row"])
@@ -323,18 +331,18 @@ def test_seed_summary_on_fake_metrics(tmp_path, bench_module):
     assert rec["seeds"][0]["formation_error_last10"] == pytest.approx(0.4)
     assert rec["seeds"][0]["episodes_to_1m"] == 50 and rec["seeds"][0]["episodes_to_0.5m"] is None
     # --rows 2: only the first two rows, halves of one row each.
-    rec = json.load(open(seed_summary.main([str(run), "--rows", "2", "--name", str(tmp_path / "s2")])))["records"][0]
+    rec = json.load(open(seeds.main(["training", str(run), "--rows", "2", "--name", str(tmp_path / "s2")])))["records"][0]
     assert [(x["collisions_first_half"], x["collisions_second_half"]) for x in rec["seeds"]] == [(5, 3), (9, 1)]
     with pytest.raises(SystemExit, match="not a training run"):
-        seed_summary.main([str(tmp_path / "missing")])
+        seeds.main(["training", str(tmp_path / "missing")])
 
 
-def test_train_rate_on_fake_metrics(tmp_path, bench_module):
-    """benchmarks/train_rate.py: iterations/s between the first and the last logged row (the first holds
+def test_seeds_rate_on_fake_metrics(tmp_path):
+    """python -m jaxform.seeds rate: iterations/s between the first and the last logged row (the first holds
     the compile), times envs x seeds for env-steps/s, by hand."""
     import yaml
 
-    train_rate = bench_module("train_rate")
+    from jaxform import seeds
     run = tmp_path / "r"
     run.mkdir()
     sections = config.load_dict({"train": {"seeds": 3, "envs": 64, "iterations": 10000, "segment": 1000}})
@@ -342,21 +350,21 @@ def test_train_rate_on_fake_metrics(tmp_path, bench_module):
     rows = [",".join(train.COLUMNS)] + [",".join(str(v) for v in (it, 64 * it, 10, 0, 1, 1, 0, 0, 0, 1, 1, 0.2, wall, 0))
                                         for it, wall in ((1000, 100.0), (2000, 150.0), (3000, 200.0))]
     (run / "metrics_seed0.csv").write_text("\n".join(rows) + "\n")
-    rec = json.load(open(train_rate.main([str(run), "--name", str(tmp_path / "tr")])))["records"][0]
+    rec = json.load(open(seeds.main(["rate", str(run), "--name", str(tmp_path / "tr")])))["records"][0]
     assert rec["iterations_per_s"] == pytest.approx(20.0)  # 2000 iterations in 100 s
     assert rec["env_steps_per_s"] == pytest.approx(20.0 * 64 * 3) and rec["first_row_s"] == 100.0
     # Rows of one segment share its end time: the clock starts at the first segment's last row.
     seg = [",".join(train.COLUMNS)] + [",".join(str(v) for v in (it, 64 * it, 10, 0, 1, 1, 0, 0, 0, 1, 1, 0.2, wall, 0))
                                        for it, wall in ((1000, 100.0), (2000, 100.0), (3000, 150.0), (4000, 150.0))]
     (run / "metrics_seed0.csv").write_text("\n".join(seg) + "\n")
-    rec = json.load(open(train_rate.main([str(run), "--name", str(tmp_path / "tr")])))["records"][0]
+    rec = json.load(open(seeds.main(["rate", str(run), "--name", str(tmp_path / "tr")])))["records"][0]
     assert rec["iterations_per_s"] == pytest.approx(40.0)  # 2000 iterations (2000 -> 4000) in 50 s
     (run / "metrics_seed0.csv").write_text("\n".join(seg[:3]) + "\n")
     with pytest.raises(SystemExit, match="two segments"):
-        train_rate.main([str(run), "--name", str(tmp_path / "tr")])
+        seeds.main(["rate", str(run), "--name", str(tmp_path / "tr")])
     (run / "metrics_seed0.csv").write_text("\n".join(rows[:2]) + "\n")
     with pytest.raises(SystemExit, match="two logged rows"):
-        train_rate.main([str(run), "--name", str(tmp_path / "tr")])
+        seeds.main(["rate", str(run), "--name", str(tmp_path / "tr")])
 
 
 def test_critic_learns_terminal_rewards():
@@ -388,6 +396,7 @@ def test_maddpg_baseline_trains_and_loads(tmp_path):
         config.load_dict({"agent": {"algorithm": "maddpg"}})
 
 
+@pytest.mark.slow
 def test_training_learns_to_move_the_centroid_to_the_target(tmp_path):
     """The learning test that can fail: 2,000 iterations (~40 s) of a small config, then the centroid's
     progress toward the target in 60 steps, against uniform random actions from the same starts.
@@ -444,25 +453,3 @@ def test_gated_filter_compiles_in_training_and_logs_its_overflow():
     # A 20 m gate engages every robot: 24 robots, 8 slots (the minimum), so exactly 2/3 of them overflow.
     assert float(m["filter_overflow"][0]) == pytest.approx(2 / 3)
     assert np.all(np.isfinite(np.asarray(ts.warm)))
-
-
-def test_training_carries_the_dodges_hold():
-    """filter.dodge_hold in training: the hold lives in the TrainState's filter memory (with the oracle's
-    velocities, where there is no tracker), the iteration moves it on, and the TrainState keeps its
-    structure (what a checkpoint saves and a resume restores into)."""
-    s = config.load_dict({"env": {"max_steps": 30, "n_dynamic_min": 4, "n_dynamic_max": 4},
-                          "filter": {"mode": "certified", "prediction": "oracle", "dodge_rays": True, "dodge_steps": 30,
-                                     "dodge_hold": 5, "iterations": 2},
-                          "agent": {"batch_size": 8, "actor_hidden": [32, 32], "critic_hidden": 16, "critic_mlp": [32, 32]},
-                          "train": {"envs": 8, "iterations": 4, "segment": 2, "warmup": 8, "buffer_size": 64}})
-    ts = train.init_seeds(s)
-    assert ts.track.hits is None and ts.track.hold.shape == (1, 8, s["env"].n_robots)
-    step = jax.jit(jax.vmap(train.make_iteration(s)))
-    holds = []
-    for _ in range(30):
-        ts, _ = step(ts, None)
-        holds.append(np.asarray(ts.track.hold))
-    holds = np.stack(holds)  # (30, 1, 8, N)
-    assert holds.min() >= 0 and holds.max() == 5  # random actions among 4 dynamic obstacles trigger dodges
-    assert np.any((holds[1:] > 0) & (holds[1:] < 5))  # and the hold counts down
-    assert jax.tree.structure(ts) == jax.tree.structure(train.init_seeds(s))

@@ -95,7 +95,7 @@ def point_arena_dist(p: jax.Array, half: jax.Array) -> jax.Array:
 # Python loop over them keeps every op an elementwise update of the (R,) ranges. Above it the unrolled
 # program grows with the count: 8 mixed obstacles (64 segment slots) compiled in 17 s and ran 2.6x
 # slower than vmapping over the shapes and taking a min (5.6 s to compile), 32 slots 1.2x slower
-# (benchmarks/lidar_unroll.py on a 2-core CPU). For the few shapes of the paper's scenarios the two
+# (docs/notes.md, Speed). For the few shapes of the paper's scenarios the two
 # were within that machine's noise (+-20%), so they keep the loop. The two ways agree to the last bit
 # or two of float32 (XLA fuses them differently; tests/test_lidar.py).
 UNROLL_MAX = 16

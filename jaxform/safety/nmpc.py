@@ -6,8 +6,7 @@
 
 Single shooting over the control sequence a (T, 2); the state box is an exterior quadratic
 penalty (box_weight * sum relu(|p| - 4.65)^2). The neighbours and the nearest obstacle point are
-held fixed over the horizon, as in the paper (points (P, 2)), or, beyond the paper, predicted at
-constant velocity (points (P, 4): positions and velocities; `filter.prediction`, safety/shield.py).
+held fixed over the horizon, as in the paper (points (P, 2)).
 Warm start: the previous solution shifted by one. Three solvers (`filter.solver`), all
 fixed-iteration and static-shaped, so they jit and vmap over robots and envs:
 - fast: K Nesterov steps, each a gradient step scaled by a diagonal Gauss-Newton preconditioner and
@@ -42,22 +41,11 @@ def rollout(x0: jax.Array, a: jax.Array, dt: float) -> jax.Array:
     return jnp.stack([x, y, wrap_angle(th)], -1)
 
 
-def predicted(points: jax.Array, steps: int, dt: float) -> jax.Array:
-    """(steps, P, 2) positions of points (P, 2) held fixed, or of points (P, 4) = position and
-    velocity moving at constant velocity, at the horizon's steps k = 0..steps-1."""
-    if points.shape[-1] == 2:
-        return jnp.broadcast_to(points, (steps,) + points.shape)
-    t = jnp.arange(steps, dtype=points.dtype)[:, None, None] * dt  # (steps, 1, 1)
-    return points[None, :, :2] + t * points[None, :, 2:]
-
-
 def _closeness(pos, points, p: FilterParams):
-    """(T+1,) sum over points (P, 2) or (P, 4) (`predicted`) of D e^(-2 * 10 d): the paper's
-    ||1 / e^(10 d)||^2_D."""
+    """(T+1,) sum over points (P, 2), held fixed, of D e^(-2 * 10 d): the paper's ||1 / e^(10 d)||^2_D."""
     total = 0.0
-    where = predicted(points, pos.shape[0], p.dt)  # (T+1, P, 2)
     for j in range(points.shape[0]):
-        gap = pos - where[:, j]
+        gap = pos - points[j]
         d = jnp.sqrt(dot2(gap, gap) + 1e-12)
         total = total + p.d * jnp.exp(-2.0 * p.exp_scale * d)
     return total
@@ -152,13 +140,11 @@ def escape_starts(warm, a_rl, x0, points, p: FilterParams) -> jax.Array:
     solution turns away first and then drives off, which first-order steps from "stop" never find. The
     escapes turn away from the nearest point: drive off straight or at decaying speed while turning
     w_max for 1, 2, 3 or 5 steps, and turn in place for 2-10 steps before driving off. (Both turn
-    directions, 22 starts, gave the same p95 gap on 600 instances, 8.6e-3 against 8.5e-3.) Moving
-    points (P, 4) get both directions: a point coming from the other side can make the turn toward the
-    nearest one the better escape.
+    directions, 22 starts, gave the same p95 gap on 600 instances, 8.6e-3 against 8.5e-3.)
     """
     t = p.horizon
     k = jnp.arange(t, dtype=warm.dtype)[:, None]  # (T, 1)
-    gap = points[:, :2] - x0[:2]  # (P, 2)
+    gap = points - x0[:2]  # (P, 2)
     nearest = gap[jnp.argmin(jnp.sum(gap * gap, -1))]
     left = jnp.cos(x0[2]) * nearest[1] - jnp.sin(x0[2]) * nearest[0] > 0  # the nearest point is on the left
     w = jnp.where(left, -p.w_max, p.w_max)
@@ -166,13 +152,11 @@ def escape_starts(warm, a_rl, x0, points, p: FilterParams) -> jax.Array:
     drive = lambda m: jnp.where(k > m, p.v_max * 0.85 ** jnp.maximum(k - m - 1.0, 0.0), 0.0)  # noqa: E731
     turn = lambda m, w: jnp.where((k >= 1) & (k <= m), w, 0.0)  # noqa: E731
     out = [warm, jnp.broadcast_to(a_rl, warm.shape), jnp.zeros_like(warm), jnp.concatenate([drive(0), 0.0 * k], 1)]
-    # Moving points (P, 4) can make turning toward the nearest one the better escape: try both ways.
-    for w_turn in (w,) if points.shape[-1] == 2 else (w, -w):
-        out += [jnp.concatenate([drive(0), turn(m, w_turn)], 1) for m in (1, 2, 3, 5)]  # while turning
-        out += [jnp.concatenate([drive(m), turn(m, w_turn)], 1) for m in (2, 4, 6, 8, 10)]  # after turning in place
+    out += [jnp.concatenate([drive(0), turn(m, w)], 1) for m in (1, 2, 3, 5)]  # while turning
+    out += [jnp.concatenate([drive(m), turn(m, w)], 1) for m in (2, 4, 6, 8, 10)]  # after turning in place
     lo, hi = _bounds(p)
     starts = jnp.clip(jnp.stack(out), lo, hi)  # (C, T, 2)
-    assert starts.shape[0] == (N_ESCAPE_STARTS if points.shape[-1] == 2 else 2 * N_ESCAPE_STARTS - 4)
+    assert starts.shape[0] == N_ESCAPE_STARTS
     return starts.at[:, 0].set(jnp.clip(a_rl, lo, hi))
 
 
@@ -261,12 +245,9 @@ def cheapest(j: jax.Array, m: int) -> jax.Array:
 
 def screened_starts(warm, a_rl, x0, points, p: FilterParams) -> jax.Array:
     """(screened, T, 2): the `p.screened` escape starts that are cheapest as they are, cheapest first.
-    Screening costs ~1.2 us per start-step, so only these few get the screening steps. Moving points
-    (P, 4) double both: the escapes turn both ways (`escape_starts`). On 40 random moving instances
-    (the set of tests/test_prediction.py, cold, K = 10) the gap to IPOPT exceeded 1e-2 on 4 with one
-    turn direction and 4 screened, on 3 with both and 4 screened, on 1 with both and 8."""
+    Screening costs ~1.2 us per start-step, so only these few get the screening steps."""
     starts = escape_starts(warm, a_rl, x0, points, p)  # (C, T, 2)
-    m = p.screened if points.shape[-1] == 2 else 2 * p.screened
+    m = p.screened
     if m >= starts.shape[0]:
         return starts
     j = jax.vmap(lambda a: cost_value(a, x0, a_rl, points, p))(starts)
@@ -319,10 +300,8 @@ def clear_lane(p: FilterParams) -> FilterParams:
 
 
 def engaged(x0: jax.Array, points: jax.Array, p: FilterParams) -> jax.Array:
-    """() bool: some point (P, 2) is within `p.gate` of the robot at x0 (3,), or some point (P, 4)
-    comes within `p.gate` of where the robot is now over the horizon (`predicted`)."""
-    steps = 1 if points.shape[-1] == 2 else p.horizon + 1
-    gap = predicted(points, steps, p.dt) - x0[:2]  # (steps, P, 2)
+    """() bool: some point (P, 2) is within `p.gate` of the robot at x0 (3,)."""
+    gap = points - x0[:2]  # (P, 2)
     return jnp.min(jnp.sum(gap * gap, -1)) < p.gate ** 2
 
 
@@ -374,12 +353,9 @@ def shift(a: jax.Array) -> jax.Array:
     return jnp.concatenate([a[1:], a[-1:]], 0)
 
 
-def nmpc_filter_batch(p: FilterParams, robot_state, neighbours, obstacle_point, a_rl, warm, velocities=None):
+def nmpc_filter_batch(p: FilterParams, robot_state, neighbours, obstacle_point, a_rl, warm):
     """The safety filter for m robots: robot_state (m, 3), neighbours (m, 2, 2), obstacle_point (m, 2),
-    a_rl (m, 2), warm (m, T, 2) -> (a_safe (m, 2), warm (m, T, 2), info of (m, ...) arrays).
-
-    velocities (m, 3, 2): the two neighbours' and the obstacle point's, to predict them at constant
-    velocity over the horizon; None holds them fixed (the paper)."""
+    a_rl (m, 2), warm (m, T, 2) -> (a_safe (m, 2), warm (m, T, 2), info of (m, ...) arrays)."""
     m = robot_state.shape[0]
     chex.assert_shape(robot_state, (m, 3))
     chex.assert_shape(neighbours, (m, 2, 2))
@@ -387,9 +363,6 @@ def nmpc_filter_batch(p: FilterParams, robot_state, neighbours, obstacle_point, 
     chex.assert_shape(a_rl, (m, 2))
     chex.assert_shape(warm, (m, p.horizon, 2))
     points = jnp.concatenate([neighbours, obstacle_point[:, None]], 1)  # (m, 3, 2)
-    if velocities is not None:
-        chex.assert_shape(velocities, (m, 3, 2))
-        points = jnp.concatenate([points, velocities], -1)  # (m, 3, 4)
     a, j, residual, lanes = solve_batch(robot_state, a_rl, points, warm, p)
     a_safe = a[:, 0]
     delta = jnp.abs(a_safe - a_rl)
@@ -398,10 +371,9 @@ def nmpc_filter_batch(p: FilterParams, robot_state, neighbours, obstacle_point, 
     return a_safe, jax.vmap(shift)(a), info
 
 
-def nmpc_filter(p: FilterParams, robot_state, neighbours, obstacle_point, a_rl, warm, velocities=None):
+def nmpc_filter(p: FilterParams, robot_state, neighbours, obstacle_point, a_rl, warm):
     """One robot's safety filter. robot_state (3,), neighbours (2, 2), obstacle_point (2,), a_rl (2,),
-    warm (T, 2), velocities (3, 2) or None -> (a_safe (2,), warm (T, 2), info)."""
+    warm (T, 2) -> (a_safe (2,), warm (T, 2), info)."""
     chex.assert_shape(robot_state, (3,))
-    vel = None if velocities is None else velocities[None]
-    one = nmpc_filter_batch(p, robot_state[None], neighbours[None], obstacle_point[None], a_rl[None], warm[None], vel)
+    one = nmpc_filter_batch(p, robot_state[None], neighbours[None], obstacle_point[None], a_rl[None], warm[None])
     return jax.tree.map(lambda v: v[0], one)

@@ -12,7 +12,6 @@ N_ESCAPE_STARTS = 13  # nmpc.escape_starts' C
 MIN_GATE_SLOTS = 8  # the gated solver's exact slots per group, at least (nmpc.gate_slots)
 MODES = ("paper", "certified", "off")
 SOLVERS = ("fast", "exact", "gated")
-PREDICTIONS = ("none", "oracle", "scan")
 
 
 @struct.dataclass
@@ -21,12 +20,6 @@ class FilterParams:
     horizon: int = struct.field(pytree_node=False, default=20)  # T steps
     iterations: int = struct.field(pytree_node=False, default=20)  # K projected-gradient steps
     solver: str = struct.field(pytree_node=False, default="fast")  # fast | exact | gated (nmpc.solve_batch)
-    # none: the neighbours and the obstacle point held fixed over the horizon (the paper); oracle: moved at
-    # constant velocity, with the velocities of the bodies they lie on from the simulator (shield.py);
-    # scan: the same, with velocities estimated from the robot's own last k observations (tracker.py)
-    prediction: str = struct.field(pytree_node=False, default="none")
-    # with prediction: the NMPC moves the points too (true), or only the certified check's dodge uses them (false)
-    nmpc_prediction: bool = struct.field(pytree_node=False, default=True)
     # --- the exact solver (and gated's exact lane) only ---
     screened: int = struct.field(pytree_node=False, default=4)  # escape starts screened: the cheapest as they are
     screen: int = struct.field(pytree_node=False, default=3)  # steps each screened start gets before ranking
@@ -59,36 +52,6 @@ class FilterParams:
     other_speed: float = 0.75  # bound on the speed of any other body (robots 0.75, obstacles 0.3)
     lidar_min: float = 0.12
     escape_gain: float = 2.0  # rad/s per rad: the last fallback's turn away from the nearest return
-    # --- the dodge (certified, with a prediction): step out of the way of a body that moves ---
-    dodge_steps: int = struct.field(pytree_node=False, default=10)  # each candidate held this many steps
-    dodge_margin: float = 0.1  # m beyond collision_dist: a closer predicted pass makes the robot dodge
-    # score the dodge against every return that moves (each ray's body), not the nearest point's:
-    # the oracle's velocities, or the scan tracker's (tracker.ray_velocities)
-    dodge_rays: bool = struct.field(pytree_node=False, default=False)
-    dodge_points: int = struct.field(pytree_node=False, default=8)  # with dodge_rays: the nearest moving returns scored
-    # score the candidates against the state box too (certify.box_gap): a dodge into a wall pins the robot there
-    dodge_box: bool = struct.field(pytree_node=False, default=False)
-    # more candidates: turn in place either way for each of these many steps, then full speed straight
-    dodge_turns: Tuple[int, ...] = struct.field(pytree_node=False, default=())
-    # predict the moving points turning back off the arena's walls (env.arena_half), as the dynamic
-    # obstacles do, instead of straight through them; bounce_inset m inside the walls, where a body's
-    # near side turns back (its centre at arena_half - r: 2r inside, 0.3-0.5 m for the dynamic obstacles)
-    dodge_bounce: bool = struct.field(pytree_node=False, default=False)
-    bounce_inset: float = 0.4
-    # steps after a triggered dodge during which the dodge does not give way to the chosen action as soon
-    # as that passes clear: the best candidate is still sent while it scores better (fallback 4). The
-    # trigger alone hands back at the first step out of it, and the policy turns the robot back in
-    dodge_hold: int = struct.field(pytree_node=False, default=0)
-    # m beyond the trigger: with dodge_hold, a held dodge is sent only while the chosen action still passes
-    # within collision_dist + dodge_margin + dodge_release of a moving point (a hysteresis band), so the robot
-    # goes back to the policy as soon as it is clear, not after the hold's steps; 0: the hold acts on any pass
-    dodge_release: float = 0.0
-    # --- prediction: scan (tracker.py) ---
-    track_steps: int = struct.field(pytree_node=False, default=5)  # k: approach speeds over the last k steps
-    track_deadband: float = 0.1  # m/s: slower approaches are the scan's sampling noise, taken as still
-    track_max_speed: float = 1.0  # m/s: faster "approaches" are the nearest point jumping to another body
-    track_gap: float = 0.25  # m: with dodge_rays, neighbouring returns closer than this lie on one body
-    track_free: float = 0.05  # m: with dodge_rays, a return this far inside the old scan's free space moved there
 
 
 def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParams:
@@ -100,7 +63,6 @@ def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParam
     req(p.horizon >= 1, "horizon", "must be at least 1")
     req(p.iterations >= 1, "iterations", "must be at least 1")
     req(p.solver in SOLVERS, "solver", f"must be one of {SOLVERS}, got {p.solver!r}")
-    req(p.prediction in PREDICTIONS, "prediction", f"must be one of {PREDICTIONS}, got {p.prediction!r}")
     req(1 <= p.screened <= N_ESCAPE_STARTS, "screened", f"must be in 1..{N_ESCAPE_STARTS} (the escape starts)")
     req(1 <= p.starts <= p.screened, "starts", "must be in 1..screened")
     req(p.solver == "fast" or 0 <= p.screen < p.iterations, "screen", "must be in 0..iterations - 1 (solvers exact, gated)")
@@ -123,23 +85,4 @@ def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParam
     req(p.body_radius > 0, "body_radius", "must be positive")
     req(p.corner_margin >= 0 and p.other_speed >= 0, "corner_margin", "margins must be non-negative")
     req(p.escape_gain >= 0, "escape_gain", "must be non-negative")
-    req(p.dodge_steps >= 1, "dodge_steps", "must be at least 1")
-    req(p.dodge_margin >= 0, "dodge_margin", "must be non-negative")
-    req(not p.dodge_rays or p.prediction in ("oracle", "scan"), "dodge_rays",
-        "needs filter.prediction: oracle or scan (the velocities of the bodies under the returns)")
-    for key in ("dodge_box", "dodge_bounce", "dodge_hold"):  # settings of the dodge alone
-        req(not getattr(p, key) or p.prediction in ("oracle", "scan"), key,
-            "needs filter.prediction: oracle or scan (there is no dodge without it)")
-    req(all(isinstance(m, int) and 1 <= m < p.dodge_steps for m in p.dodge_turns), "dodge_turns",
-        "each must be an integer in 1..dodge_steps - 1")
-    req(p.bounce_inset >= 0, "bounce_inset", "must be non-negative")
-    req(p.dodge_hold >= 0, "dodge_hold", "must be non-negative")
-    req(p.dodge_release >= 0, "dodge_release", "must be non-negative")
-    req(p.dodge_release == 0 or p.dodge_hold > 0, "dodge_release", "needs filter.dodge_hold (it narrows where a hold acts)")
-    req(p.dodge_points >= 1, "dodge_points", "must be at least 1")
-    req(p.track_steps >= 1, "track_steps", "must be at least 1")
-    req(p.track_deadband >= 0, "track_deadband", "must be non-negative")
-    req(p.track_max_speed > p.track_deadband, "track_max_speed", "must exceed track_deadband")
-    req(p.track_gap > 0, "track_gap", "must be positive")
-    req(p.track_free >= 0, "track_free", "must be non-negative")
     return p

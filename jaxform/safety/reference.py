@@ -31,14 +31,12 @@ class IpoptFilter:
         x0 = opti.parameter(3)
         a_rl = opti.parameter(2)
         pts = opti.parameter(2, 3)
-        vel = opti.parameter(2, 3)  # the points' velocities (filter.prediction); zero holds them fixed
         j = p.r0[0] * (a_rl[0] - u[0, 0]) ** 2 + p.r0[1] * (a_rl[1] - u[1, 0]) ** 2
         for k in range(1, t):
             j += p.r[0] * u[0, k] ** 2 + p.r[1] * u[1, k] ** 2
         for k in range(t + 1):
             for m in range(3):
-                px, py = pts[0, m] + k * p.dt * vel[0, m], pts[1, m] + k * p.dt * vel[1, m]
-                d = ca.sqrt((x[0, k] - px) ** 2 + (x[1, k] - py) ** 2 + 1e-12)
+                d = ca.sqrt((x[0, k] - pts[0, m]) ** 2 + (x[1, k] - pts[1, m]) ** 2 + 1e-12)
                 j += p.d * ca.exp(-2.0 * p.exp_scale * d)
         opti.minimize(j)
         opti.subject_to(x[:, 0] == x0)
@@ -51,18 +49,16 @@ class IpoptFilter:
         opti.subject_to(opti.bounded(-p.state_box, x[0:2, 1:], p.state_box))
         opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "tol": tol, "max_iter": 500,
                                                       "sb": "yes"})
-        self.opti, self.x, self.u, self.x0, self.a_rl, self.pts, self.vel, self.j = opti, x, u, x0, a_rl, pts, vel, j
+        self.opti, self.x, self.u, self.x0, self.a_rl, self.pts, self.j = opti, x, u, x0, a_rl, pts, j
         self.p = p
 
     def solve(self, x0, a_rl, points, warm_u=None):
-        """points (3, 2) held fixed, or (3, 4) positions and velocities (as the JAX filter takes them).
-        Returns (controls (T, 2), cost, success)."""
+        """points (3, 2), held fixed over the horizon. Returns (controls (T, 2), cost, success)."""
         o = self.opti
         points = np.asarray(points, float)
         o.set_value(self.x0, np.asarray(x0, float))
         o.set_value(self.a_rl, np.asarray(a_rl, float))
-        o.set_value(self.pts, points[:, :2].T)
-        o.set_value(self.vel, points[:, 2:].T if points.shape[1] == 4 else np.zeros((2, 3)))
+        o.set_value(self.pts, points.T)
         t = self.p.horizon
         wu = np.zeros((t, 2)) if warm_u is None else np.asarray(warm_u, float)
         o.set_initial(self.u, wu.T)

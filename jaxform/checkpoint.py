@@ -1,0 +1,130 @@
+"""Run directories on disk: the config, orbax checkpoints of the full training state, and the actors.
+
+The one module that `train` (save, resume, init_from), `evaluate` and `policy` (load an actor) share.
+Loading an actor reads only the learner's arrays: neither the replay buffer (GBs at the paper's budget)
+nor the environments are read or built.
+
+    RUN/config.yaml            the run's sections (config.load_dict reads them back)
+    RUN/checkpoints/<it>/      the full TrainState (orbax), the latest `train.keep_checkpoints` kept
+    RUN/policies/<it>/         the actors alone (seeds stacked), one per segment
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import config as cfg_mod
+from . import env
+from .agents import algorithm
+
+
+def checkpoint_dir(run_dir: str) -> str:
+    return os.path.abspath(os.path.join(run_dir, "checkpoints"))
+
+
+def policy_dir(run_dir: str) -> str:
+    return os.path.abspath(os.path.join(run_dir, "policies"))
+
+
+def load_sections(run_dir: str):
+    """The sections a run was trained with (RUN/config.yaml), checked like any config."""
+    path = os.path.join(run_dir, "config.yaml")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{run_dir} is not a run directory (no config.yaml)")
+    with open(path) as f:
+        return cfg_mod.load_dict(cfg_mod.yaml_load(f))
+
+
+def _flat(tree) -> dict:
+    """{path: leaf} of the non-empty leaves: orbax refuses zero-size arrays (empty obstacle slots)."""
+    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return {jax.tree_util.keystr(k): v for k, v in leaves if np.size(v) > 0}
+
+
+def save(run_dir: str, ts, keep: int = 0):
+    """An orbax checkpoint of the full training state `ts` (any pytree with `.learner.actor` and a
+    per-seed `.iteration`), named by its iteration, and a small one of the actors alone. With keep > 0
+    only the latest `keep` full checkpoints stay (each holds the replay buffer)."""
+    import orbax.checkpoint as ocp
+
+    it = str(int(np.asarray(ts.iteration)[0]))
+    with ocp.StandardCheckpointer() as ck:
+        ck.save(os.path.join(checkpoint_dir(run_dir), it), _flat(ts), force=True)
+        ck.save(os.path.join(policy_dir(run_dir), it), ts.learner.actor, force=True)
+    if keep > 0:
+        d = checkpoint_dir(run_dir)
+        for old in sorted((int(x) for x in os.listdir(d) if x.isdigit()))[:-keep]:
+            shutil.rmtree(os.path.join(d, str(old)))
+
+
+def latest_checkpoint(run_dir: str) -> str | None:
+    d = checkpoint_dir(run_dir)
+    if not os.path.isdir(d):
+        return None
+    steps = sorted(int(x) for x in os.listdir(d) if x.isdigit())
+    return os.path.join(d, str(steps[-1])) if steps else None
+
+
+def restore(path: str, like):
+    """The state saved at `path`, with `like`'s structure (and its empty leaves)."""
+    import orbax.checkpoint as ocp
+
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _flat(like))
+    with ocp.StandardCheckpointer() as ck:
+        saved = ck.restore(path, abstract)
+    paths, treedef = jax.tree_util.tree_flatten_with_path(like)
+    return jax.tree_util.tree_unflatten(treedef, [saved.get(jax.tree_util.keystr(k), v) for k, v in paths])
+
+
+def learner_shapes(sections):
+    """The seeds' stacked learner as shapes only (jax.ShapeDtypeStruct leaves): nothing is allocated."""
+    p, ac, tc = sections["env"], sections["agent"], sections["train"]
+    init = lambda k: algorithm(ac).init(k, ac, p.n_robots, env.obs_dim(p))  # noqa: E731
+    return jax.eval_shape(lambda: jax.vmap(init)(jax.random.split(jax.random.PRNGKey(0), tc.seeds)))
+
+
+def restore_learner(path: str, sections):
+    """Only the learner (networks, optimisers, temperature) of the full checkpoint at `path`, saved by a
+    run with `sections`. At 3 seeds the replay buffers alone are ~4 GB, and restoring the whole state
+    for its learner ran a 24 GB machine out of memory."""
+    import orbax.checkpoint as ocp
+
+    like = learner_shapes(sections)
+    # the keys _flat gave the learner inside the saved TrainState
+    abstract = {".learner" + k: v for k, v in _flat(like).items()}
+    with ocp.PyTreeCheckpointer() as ck:
+        saved = ck.restore(path, args=ocp.args.PyTreeRestore(
+            item=abstract, restore_args=ocp.checkpoint_utils.construct_restore_args(abstract), partial_restore=True))
+    paths, treedef = jax.tree_util.tree_flatten_with_path(like)
+    keys = [".learner" + jax.tree_util.keystr(k) for k, _ in paths]
+    return jax.tree_util.tree_unflatten(treedef, [jnp.asarray(saved[k]) if k in saved else jnp.zeros(v.shape, v.dtype)
+                                                  for k, (_, v) in zip(keys, paths)])
+
+
+def load_actor(run_dir: str, seed: int = 0, checkpoint: int | None = None):
+    """(actor params of trained seed `seed`, sections): from the latest full checkpoint, or from the actors
+    saved at iteration `checkpoint` (RUN/policies/<iteration>)."""
+    import orbax.checkpoint as ocp
+
+    sections = load_sections(run_dir)
+    n = sections["train"].seeds
+    if not 0 <= seed < n:
+        has = f"{n} trained seeds (0 to {n - 1})" if n > 1 else "1 trained seed (0)"
+        raise cfg_mod.ConfigError("seed", f"{run_dir} has {has}, got {seed}")
+    if checkpoint is None:
+        path = latest_checkpoint(run_dir)
+        if path is None:
+            raise FileNotFoundError(f"no checkpoint in {run_dir}")
+        actors = restore_learner(path, sections).actor
+    else:
+        path = os.path.join(policy_dir(run_dir), str(checkpoint))
+        if not os.path.isdir(path):
+            raise FileNotFoundError(f"no policy saved at iteration {checkpoint} in {run_dir}")
+        with ocp.StandardCheckpointer() as ck:
+            actors = ck.restore(path, learner_shapes(sections).actor)
+    return jax.tree.map(lambda x: x[seed], actors), sections

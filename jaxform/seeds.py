@@ -1,0 +1,228 @@
+"""Summaries of trained runs over their seeds, from what training and evaluation wrote: mean ± (population)
+sd over seeds, written with the machine and the command to benchmarks/results/NAME.json.
+
+    python -m jaxform.seeds training RUN [RUN ...] [--rows N]          metrics: formation error, goals, collisions
+    python -m jaxform.seeds sims RUN [RUN ...] [--filter F] [--agent-seeds 0,1,2]   table sims cells per seed
+    python -m jaxform.seeds cases RUN [RUN ...] --protocol P [--filter F] [--agent-seeds 0,1,2]   per case
+    python -m jaxform.seeds rate RUN [RUN ...]                        iterations/s after the first segment
+    (each with [--name NAME] [--set SECTION.KEY=VALUE ...]; sims and cases read the evaluations run with
+    those overrides, `python -m jaxform.evaluate RUN --agent-seed S --set ...`)
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+import yaml
+
+from .checkpoint import load_sections
+from .config import eval_tags
+from .env import EnvParams
+from .report import cpu_name, read_eval, sims_cells, training_summary
+
+KEYS = ("success", "collision", "timeout")
+# The repository's results folder, found from the package (an editable install), as train finds configs/.
+RESULTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks", "results")
+
+
+def write_results(name: str, records: list, extra: dict | None = None) -> str:
+    """RESULTS/NAME.json (NAME may be a path) with the command, date and machine."""
+    import jax
+
+    path = os.path.join(RESULTS, f"{name}.json")
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    pkg = os.path.dirname(os.path.abspath(__file__))
+    argv0 = os.path.abspath(sys.argv[0])  # `python -m jaxform.X` leaves X's path here: name it as run
+    prog = ["-m", "jaxform." + os.path.splitext(os.path.relpath(argv0, pkg))[0].replace(os.sep, ".")] \
+        if argv0.startswith(pkg + os.sep) else [sys.argv[0]]
+    doc = {"command": " ".join(["python"] + prog + sys.argv[1:]), "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+           "machine": {"cpu": cpu_name(), "cores": os.cpu_count(), "platform": platform.platform(),
+                       "python": platform.python_version(), "jax": jax.__version__,
+                       "backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()]},
+           "records": records, **(extra or {})}
+    with open(path, "w") as f:
+        json.dump(doc, f, indent=2)
+    print(f"wrote {path}")
+    return path
+
+
+def parse_seeds(text: str) -> list:
+    """The trained seeds of `--agent-seeds S,S,...`: distinct integers >= 0, or SystemExit saying why."""
+    try:
+        seeds = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise SystemExit(f"--agent-seeds: expected comma-separated integers, got {text!r}")
+    if min(seeds) < 0 or len(set(seeds)) != len(seeds):
+        raise SystemExit(f"--agent-seeds: expected distinct seeds >= 0, got {text!r}")
+    return seeds
+
+
+def training(run: str, rows: int = 0) -> dict:
+    """Per seed of a run, from its metrics: formation error and goals per episode over the last 10% of the
+    logged rows, collisions (all, first and second half of the rows, first row), and the episodes until the
+    smoothed formation error first falls below 1.0 m and 0.5 m (None if never); mean and sd over seeds.
+    rows: only the first `rows` logged rows (0: all), to compare runs of different lengths."""
+    from .plot import read_seeds, smooth  # matplotlib, only here
+
+    try:
+        m = read_seeds(run)
+    except FileNotFoundError as e:
+        raise SystemExit(f"not a training run: {e}")
+    if rows:
+        m = {k: v[:, :rows] for k, v in m.items()}
+    episodes = np.cumsum(m["episodes"], 1)
+    half = m["iteration"].shape[1] // 2
+    seeds = []
+    for s in range(m["iteration"].shape[0]):
+        fe = smooth(m["formation_error"][s], 5)
+        tail = slice(-max(1, fe.size // 10), None)
+
+        def first_below(th):
+            i = np.flatnonzero(fe < th)
+            return int(episodes[s, i[0]]) if i.size else None
+
+        seeds.append({"formation_error_last10": float(np.nanmean(m["formation_error"][s][tail])),
+                      "goals_per_episode_last10": float(np.nanmean(m["goals_per_episode"][s][tail])),
+                      "collisions": float(m["collisions"][s].sum()),
+                      "collisions_first_half": float(m["collisions"][s][:half].sum()),
+                      "collisions_second_half": float(m["collisions"][s][half:].sum()),
+                      "collisions_first_row": float(m["collisions"][s][0]),
+                      "episodes_to_1m": first_below(1.0), "episodes_to_0.5m": first_below(0.5),
+                      "episodes": int(episodes[s, -1])})
+    stats = {k: (float(np.mean([x[k] for x in seeds])), float(np.std([x[k] for x in seeds])))
+             for k in ("formation_error_last10", "goals_per_episode_last10", "collisions", "collisions_first_half",
+                       "collisions_second_half", "collisions_first_row")}
+    return {"run": run, "rows": int(m["iteration"].shape[1]), "env_steps": float(m["env_steps"][0, -1]),
+            "seeds": seeds, "mean_sd": stats}
+
+
+SIMS = ("goal", "goal_obstacles", "spath")
+# The columns averaged over seeds, per protocol.
+SPREAD = {"goal": ("success", "collision", "timeout", "stuck"), "goal_obstacles": ("success", "collision", "timeout", "stuck"),
+          "spath": ("goals_reached", "time_s", "collisions_per_test", "formation_error_m")}
+
+
+def sims(run: str, filt: str, agent_seed: int = 0, overrides=()) -> dict:
+    """One trained seed's cells of the paper's table sims, its budget and its shaping weights."""
+    res = {p: read_eval(run, p, filt, agent_seed, overrides) for p in SIMS}
+    with open(os.path.join(run, "config.yaml")) as f:
+        env = yaml.safe_load(f).get("env", {})
+    shaping = ("w_progress", "w_formation_progress", "w_formation")  # a key the config omits has its default
+    return {"run": run, "agent_seed": agent_seed, "filter": filt, "overrides": list(overrides),
+            "training": training_summary(run),
+            "shaping": {k: env.get(k, getattr(EnvParams(), k)) for k in shaping},
+            "cells": sims_cells(*res.values()),
+            "rows": {p: (r["rows"][0] if r else None) for p, r in res.items()}}
+
+
+def spread(records: list) -> dict:
+    """Mean and population sd over one run's seed records; a protocol that some seed lacks is None."""
+    out = {}
+    for p, keys in SPREAD.items():
+        rows = [r["rows"][p] for r in records]
+        out[p] = None if any(x is None for x in rows) else {
+            k: (float(np.mean([x[k] for x in rows])), float(np.std([x[k] for x in rows]))) for k in keys}
+    return {"run": records[0]["run"], "filter": records[0]["filter"], "agent_seeds": [r["agent_seed"] for r in records],
+            "mean_sd": out}
+
+
+def cases(run: str, protocol: str, filt: str, seeds: list, overrides=()) -> dict:
+    """{case: {key: per-seed values, key_mean_sd: (mean, sd)}} for one run, in the protocol's case order."""
+    evals = [read_eval(run, protocol, filt, s, overrides) for s in seeds]
+    missing = [s for s, e in zip(seeds, evals) if e is None]
+    if missing:
+        raise SystemExit(f"{run}: no {protocol} evaluation (filter {filt}, overrides {list(overrides)}) for seed(s) "
+                         f"{missing}; run `python -m jaxform.evaluate {run} --protocol {protocol} --filter {filt} "
+                         f"--agent-seed S` first")
+    cases = {}
+    for i, row in enumerate(evals[0]["rows"]):
+        rows = [e["rows"][i] for e in evals]
+        if any(r["case"] != row["case"] for r in rows):
+            raise SystemExit(f"{run}: the seeds' {protocol} evaluations have different cases")
+        per_seed = {k: [float(r[k]) for r in rows] for k in KEYS}
+        cases[row["case"]] = {**per_seed, **{f"{k}_mean_sd": (float(np.mean(v)), float(np.std(v))) for k, v in per_seed.items()}}
+    return {"run": run, "protocol": protocol, "filter": filt, "agent_seeds": seeds, "overrides": list(overrides),
+            "cases": cases}
+
+
+def rate(run: str) -> dict:
+    """{iterations_per_s, env_steps_per_s, ...} from the end of the first segment to the last row of seed 0's metrics."""
+    tc = load_sections(run)["train"]
+    with open(os.path.join(run, "metrics_seed0.csv")) as f:
+        rows = [(int(r["iteration"]), float(r["wall_s"])) for r in csv.DictReader(f)]
+    if len(rows) < 2:
+        raise SystemExit(f"{run}: needs two logged rows of metrics_seed0.csv, has {len(rows)}")
+    # Every row of a segment carries the segment's end time, so the clock starts where the first
+    # segment (which holds the compile) ended: at its last row, not its first.
+    t0 = rows[0][1]
+    i0 = max(i for i, t in rows if t == t0)
+    i1, t1 = rows[-1]
+    if i1 == i0:
+        raise SystemExit(f"{run}: needs rows of two segments in metrics_seed0.csv, has one")
+    its = (i1 - i0) / max(t1 - t0, 1e-9)
+    return {"run": run, "seeds": tc.seeds, "envs": tc.envs, "iterations": [i0, i1], "wall_s": [t0, t1],
+            "iterations_per_s": its, "env_steps_per_s": its * tc.envs * tc.seeds,
+            "first_row_s": t0, "planned_iterations": tc.iterations}
+
+
+def main(argv=None) -> str:
+    ap = argparse.ArgumentParser(prog="python -m jaxform.seeds", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("what", choices=("training", "sims", "cases", "rate"))
+    ap.add_argument("runs", nargs="+")
+    ap.add_argument("--name", default=None, help="benchmarks/results/NAME.json (default: seeds_WHAT)")
+    ap.add_argument("--rows", type=int, default=0, help="training: only the first N logged rows of each run (0: all)")
+    ap.add_argument("--protocol", default=None, help="cases: the protocol")
+    ap.add_argument("--filter", default=None, choices=("paper", "certified", "off"),
+                    help="sims, cases: the evaluations' filter (default: paper for sims, certified for cases)")
+    ap.add_argument("--agent-seeds", default="0", metavar="S,S,...", help="sims, cases: the trained seeds to read")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="sims, cases: read the evaluations run with these --set overrides")
+    args = ap.parse_args(argv)
+    missing = [r for r in args.runs if not os.path.exists(os.path.join(r, "config.yaml"))]
+    if missing:
+        raise SystemExit(f"not a training run (no config.yaml): {', '.join(missing)}")
+    name = args.name or f"seeds_{args.what}"
+    if args.what == "training":
+        records = [training(r, args.rows) for r in args.runs]
+        for r in records:
+            print(f"{r['run']} ({len(r['seeds'])} seeds, {r['env_steps']:,.0f} env steps per seed)")
+            for k, (mu, sd) in r["mean_sd"].items():
+                print(f"  {k:26s} {mu:8.2f} +- {sd:.2f}   per seed {[round(s[k], 2) for s in r['seeds']]}")
+        return write_results(name, records)
+    if args.what == "rate":
+        records = [rate(r) for r in args.runs]
+        for r in records:
+            print(f"{r['run']}: {r['iterations_per_s']:.2f} it/s ({r['seeds']} seeds x {r['envs']} envs: "
+                  f"{r['env_steps_per_s']:,.0f} env-steps/s) over iterations {r['iterations'][0]}-{r['iterations'][1]}")
+        return write_results(name, records)
+    seeds, tags = parse_seeds(args.agent_seeds), eval_tags((), args.set)  # as jaxform.evaluate names its files
+    if args.what == "cases":
+        if not args.protocol:
+            raise SystemExit("--protocol: required for cases")
+        records = [cases(r, args.protocol, args.filter or "certified", seeds, tags) for r in args.runs]
+        for rec in records:
+            for case, c in rec["cases"].items():
+                print(f"{rec['run']} | {case} | " + " | ".join(
+                    f"{k} {100 * c[f'{k}_mean_sd'][0]:.1f} ± {100 * c[f'{k}_mean_sd'][1]:.1f}%" for k in KEYS))
+        return write_results(name, records)
+    records, spreads = [], []
+    for run in args.runs:
+        recs = [sims(run, args.filter or "paper", s, tags) for s in seeds]
+        for rec in recs:
+            print(f"{rec['run']}, seed {rec['agent_seed']}: " + " | ".join(rec["cells"]))
+        if len(seeds) > 1:
+            spreads.append(spread(recs))
+        records += recs
+    return write_results(name, records, {"spread": spreads} if spreads else None)
+
+
+if __name__ == "__main__":
+    main()
