@@ -12,9 +12,7 @@ pieces are reported as "not run", never filled in.
 from __future__ import annotations
 
 import argparse
-import csv
 import glob
-import json
 import math
 import os
 import platform
@@ -24,7 +22,8 @@ from typing import Optional
 
 import numpy as np
 
-from .results import overrides_tag, seed_tag
+from . import records
+from .records import agent_dir, load_eval, load_evals, training_summary
 
 # Table sims rows: (label, agent, filter at evaluation). Agents trained without the filter are
 # evaluated without it, as in the paper.
@@ -61,56 +60,6 @@ PAPER_CONFIGS = "100% goals reached, 0 collisions in every configuration (real r
 PAPER_CONFIG_OBST = "obstacle tests 100% success, 0 collisions; S-path 100% goals, 143.2 ± 5.7 s, 0 collisions, 0.34 m"
 
 NOT_RUN = "not run"
-
-
-def agent_dir(root: str, agent: str) -> Optional[str]:
-    """The agent's final run: stage 2 if it exists, else stage 1 (dmpc: its own directory)."""
-    for name in ((agent,) if agent == "dmpc" else (f"{agent}_stage2", f"{agent}_stage1")):
-        d = os.path.join(root, name)
-        if os.path.isdir(d):
-            return d
-    return None
-
-
-def read_eval(run: str, protocol: str, filt: str, agent_seed: int = 0, overrides=()) -> Optional[dict]:
-    """`run/eval/<protocol>_<filt>[_seed<agent_seed>][_<override>...].json` as written by `jaxform.evaluate`,
-    with its path; None if absent."""
-    path = os.path.join(run, "eval", f"{protocol}_{filt}{seed_tag(agent_seed)}{overrides_tag(overrides)}.json")
-    if not os.path.exists(path):
-        return None
-    with open(path) as f:
-        res = json.load(f)
-    res["path"] = path
-    return res
-
-
-def load_eval(root: str, agent: str, protocol: str, filt: str) -> Optional[dict]:
-    d = agent_dir(root, agent)
-    return read_eval(d, protocol, filt) if d else None
-
-
-def load_evals(root: str, agent: str, protocol: str, filt: str) -> list:
-    """Seed 0's evaluation, then those of seeds 1, 2, ... (`_seedS`, `jaxform.evaluate --agent-seed S`)
-    up to the first one missing; [] without seed 0's."""
-    d = agent_dir(root, agent)
-    out = []
-    while d and (r := read_eval(d, protocol, filt, len(out))) is not None:
-        out.append(r)
-    return out
-
-
-def training_summary(run: str) -> Optional[dict]:
-    """Budget and wall-clock of a training run, from its config and metrics."""
-    files = sorted(glob.glob(os.path.join(run, "metrics_seed*.csv")))
-    if not files:
-        return None
-    with open(files[0]) as f:
-        rows = list(csv.DictReader(f))
-    if not rows:
-        return None
-    last = rows[-1]
-    return {"run": run, "seeds": len(files), "env_steps": int(float(last["env_steps"])),
-            "wall_s": float(last["wall_s"]), "iteration": int(float(last["iteration"]))}
 
 
 def pct(x) -> str:
@@ -360,11 +309,14 @@ def main(argv=None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--root", default="runs/repro")
     ap.add_argument("--out", default="docs/reproduction.md")
+    ap.add_argument("--json", default="benchmarks/results/reproduction.json",
+                    help="the same numbers as records, one per table row (jaxform/records.py)")
     args = ap.parse_args(argv)
     if not os.path.isdir(args.root):
         print(f"error: --root: no directory {args.root}", file=sys.stderr)
         return 2
-    print(f"results: {os.path.abspath(report(args.root, args.out))}")
+    print(f"results: {os.path.abspath(report(args.root, args.out))}, "
+          f"{os.path.abspath(records.write(args.root, args.json))}")
     return 0
 
 

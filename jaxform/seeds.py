@@ -25,7 +25,8 @@ import yaml
 from .checkpoint import load_sections
 from .config import eval_tags
 from .env import EnvParams
-from .report import cpu_name, read_eval, sims_cells, training_summary
+from .records import read_eval, training_summary
+from .report import cpu_name, sims_cells
 
 KEYS = ("success", "collision", "timeout")
 # The repository's results folder, found from the package (an editable install), as train finds configs/.

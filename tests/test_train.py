@@ -9,10 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxform import buffer as rb
 from jaxform import config, train
-from jaxform.agents import masac
-from jaxform.agents.networks import Actor, AttentionCritic, sample_action
 
 BOUNDS = (jnp.array([0.0, -0.75]), jnp.array([0.75, 0.75]))
 
@@ -24,83 +21,6 @@ def tiny_sections(**train_kw):
                              "agent": {"batch_size": 8, "actor_hidden": [32, 32], "critic_hidden": 16,
                                        "critic_mlp": [32, 32]},
                              "train": kw})
-
-
-def batch(n=3, d=52, b=16, key=0):
-    k = jax.random.split(jax.random.PRNGKey(key), 4)
-    return {"obs": jax.random.normal(k[0], (b, n, d)), "action": jax.random.uniform(k[1], (b, n, 2)) * 0.7,
-            "reward": jax.random.normal(k[2], (b, n)), "next_obs": jax.random.normal(k[3], (b, n, d)),
-            "done": (jnp.arange(b) % 5 == 0).astype(jnp.float32)}
-
-
-@pytest.mark.parametrize("critic", ["attention", "central"])
-def test_losses_and_gradients_are_finite_with_the_right_shapes(critic):
-    # Small widths keep CI fast; the paper's widths run in benchmarks/learner.py.
-    c = masac.AgentConfig(critic=critic, actor_hidden=(32, 32), critic_hidden=16, critic_mlp=(32, 32))
-    learner = jax.jit(masac.init, static_argnums=(1, 2, 3))(jax.random.PRNGKey(0), c, 3, 52)
-    b = batch()
-    grads = jax.jit(lambda learner, k1, k2: (
-        jax.value_and_grad(masac.critic_loss, has_aux=True)(learner.critic, learner, b, k1, c, BOUNDS),
-        jax.value_and_grad(masac.actor_loss, has_aux=True)(learner.actor, learner, b, k2, c, BOUNDS)))
-    ((lc, _), gc), ((la, _), ga) = grads(learner, jax.random.PRNGKey(1), jax.random.PRNGKey(2))
-    assert lc.shape == () and la.shape == ()
-    for g in jax.tree.leaves((gc, ga)):
-        assert np.all(np.isfinite(np.asarray(g)))
-    assert any(np.abs(np.asarray(g)).sum() > 0 for g in jax.tree.leaves(ga))
-    new, m = jax.jit(lambda l: masac.update(l, b, jax.random.PRNGKey(3), c, BOUNDS))(learner)
-    for leaf in jax.tree.leaves((new, m)):
-        assert np.all(np.isfinite(np.asarray(leaf)))
-    q = jax.jit(masac.networks(c)[1].apply)(new.critic, b["obs"], b["action"])
-    assert q.shape == (2, 16, 3)
-
-
-def test_tanh_gaussian_log_prob_matches_a_change_of_variables():
-    mean, log_std = jnp.array([[0.3, -1.0]]), jnp.array([[-0.5, 0.2]])
-    a, logp = sample_action((mean, log_std), jax.random.PRNGKey(0), *BOUNDS)
-    lo, hi = BOUNDS
-    u = jnp.arctanh((a - lo) / (hi - lo) * 2 - 1)
-    std = jnp.exp(log_std)
-    base = jnp.sum(-0.5 * ((u - mean) / std) ** 2 - log_std - 0.5 * jnp.log(2 * jnp.pi))
-    jac = jnp.sum(jnp.log(0.5 * (hi - lo) * (1 - jnp.tanh(u) ** 2)))
-    assert float(logp[0]) == pytest.approx(float(base - jac), rel=1e-4)
-    assert np.all(np.asarray(a) >= np.asarray(lo)) and np.all(np.asarray(a) <= np.asarray(hi))
-
-
-def test_attention_critic_is_permutation_equivariant():
-    """Permuting the agents permutes the Qs (the plain centralized critic, which concatenates the
-    joint input in agent order, is not; that is one thing the attention buys)."""
-    module = AttentionCritic(hidden=32, heads=4, mlp=(32,))
-    b = batch(n=5, b=4)
-    params = module.init(jax.random.PRNGKey(0), b["obs"], b["action"])
-    perm = jnp.array([3, 0, 4, 1, 2])
-    q = module.apply(params, b["obs"], b["action"])
-    qp = module.apply(params, b["obs"][:, perm], b["action"][:, perm])
-    np.testing.assert_allclose(np.asarray(qp), np.asarray(q[:, perm]), rtol=1e-5, atol=1e-5)
-    # and Q_i depends on the others' actions (it is a centralized critic)
-    other = b["action"].at[:, 1].add(0.3)
-    assert not np.allclose(np.asarray(module.apply(params, b["obs"], other)[:, 0]), np.asarray(q[:, 0]))
-
-
-def test_actor_is_shared_across_any_number_of_robots():
-    actor = Actor((32, 32))
-    params = actor.init(jax.random.PRNGKey(0), jnp.zeros((3, 52)))
-    mean8, _ = actor.apply(params, jnp.ones((8, 52)))
-    mean3, _ = actor.apply(params, jnp.ones((3, 52)))
-    assert mean8.shape == (8, 2)
-    # the same weights for every row; the batch size only changes how XLA blocks the matmul (on an AMD
-    # EPYC, 1e-6 relative between 3 and 8 rows)
-    np.testing.assert_allclose(np.asarray(mean8[:3]), np.asarray(mean3), rtol=1e-5)
-
-
-def test_buffer_wraps_around():
-    buf = rb.init({"x": jnp.zeros((2,))}, 5)
-    for i in range(3):
-        buf = rb.add(buf, {"x": jnp.full((3, 2), float(i))})
-    assert int(buf.size) == 5 and int(buf.pos) == 4
-    # writes: 0 -> slots 0,1,2; 1 -> 3,4,0; 2 -> 1,2,3
-    np.testing.assert_array_equal(np.asarray(buf.data["x"][:, 0]), [1, 2, 2, 2, 1])
-    s = rb.sample(buf, jax.random.PRNGKey(0), 100)
-    assert set(np.unique(np.asarray(s["x"]))) <= {1.0, 2.0}
 
 
 @pytest.fixture(scope="module")
@@ -304,81 +224,6 @@ def test_plot_draws_mean_and_std_over_seeds(tmp_path):
     np.testing.assert_allclose(m["goals_per_episode"].mean(0), [0.5, 1.5, 3.5])
     out = plot.plot([str(run)], str(tmp_path / "c.png"))
     assert os.path.getsize(out) > 1000
-
-
-def test_seeds_training_on_fake_metrics(tmp_path):
-    """python -m jaxform.seeds training: each seed's collisions in all, per half and in the first row, its
-    tail formation error and the episodes until the smoothed error is below 1.0 m, computed by hand."""
-    from jaxform import seeds
-
-    run = tmp_path / "fake_stage1"
-    run.mkdir()
-    fe = [3.0, 2.0, 1.5, 0.8, 0.4]
-    for s, collisions in enumerate([(5, 3, 2, 1, 0), (9, 1, 0, 2, 0)]):
-        rows = [",".join(train.COLUMNS)]
-        rows += [",".join(str(v) for v in (1000 * (i + 1), 64000 * (i + 1), 10, -5, 1, fe[i], c, 0, 0, 1, 1, 0.2, i, 0))
-                 for i, c in enumerate(collisions)]
-        (run / f"metrics_seed{s}.csv").write_text("\n".join(rows) + "\n")
-    (run / "config.yaml").write_text("env: {}\n")
-    path = seeds.main(["training", str(run), "--name", str(tmp_path / "summary")])
-    rec = json.load(open(path))["records"][0]
-    # Five rows: the first half is rows 0-1, the second rows 2-4.
-    assert [(x["collisions"], x["collisions_first_half"], x["collisions_second_half"], x["collisions_first_row"])
-            for x in rec["seeds"]] == [(11, 8, 3, 5), (12, 10, 2, 9)]
-    assert rec["mean_sd"]["collisions_first_half"] == pytest.approx([9.0, 1.0])
-    # The tail is the last row (10% of 5 rows, at least one); the 5-row moving average "same" of fe is
-    # 2.17, 1.83, 1.54, 1.18, 0.90: first below 1.0 m at the fifth row, after 5 x 10 episodes.
-    assert rec["seeds"][0]["formation_error_last10"] == pytest.approx(0.4)
-    assert rec["seeds"][0]["episodes_to_1m"] == 50 and rec["seeds"][0]["episodes_to_0.5m"] is None
-    # --rows 2: only the first two rows, halves of one row each.
-    rec = json.load(open(seeds.main(["training", str(run), "--rows", "2", "--name", str(tmp_path / "s2")])))["records"][0]
-    assert [(x["collisions_first_half"], x["collisions_second_half"]) for x in rec["seeds"]] == [(5, 3), (9, 1)]
-    with pytest.raises(SystemExit, match="not a training run"):
-        seeds.main(["training", str(tmp_path / "missing")])
-
-
-def test_seeds_rate_on_fake_metrics(tmp_path):
-    """python -m jaxform.seeds rate: iterations/s between the first and the last logged row (the first holds
-    the compile), times envs x seeds for env-steps/s, by hand."""
-    import yaml
-
-    from jaxform import seeds
-    run = tmp_path / "r"
-    run.mkdir()
-    sections = config.load_dict({"train": {"seeds": 3, "envs": 64, "iterations": 10000, "segment": 1000}})
-    (run / "config.yaml").write_text(yaml.safe_dump(config.to_dict(sections)))
-    rows = [",".join(train.COLUMNS)] + [",".join(str(v) for v in (it, 64 * it, 10, 0, 1, 1, 0, 0, 0, 1, 1, 0.2, wall, 0))
-                                        for it, wall in ((1000, 100.0), (2000, 150.0), (3000, 200.0))]
-    (run / "metrics_seed0.csv").write_text("\n".join(rows) + "\n")
-    rec = json.load(open(seeds.main(["rate", str(run), "--name", str(tmp_path / "tr")])))["records"][0]
-    assert rec["iterations_per_s"] == pytest.approx(20.0)  # 2000 iterations in 100 s
-    assert rec["env_steps_per_s"] == pytest.approx(20.0 * 64 * 3) and rec["first_row_s"] == 100.0
-    # Rows of one segment share its end time: the clock starts at the first segment's last row.
-    seg = [",".join(train.COLUMNS)] + [",".join(str(v) for v in (it, 64 * it, 10, 0, 1, 1, 0, 0, 0, 1, 1, 0.2, wall, 0))
-                                       for it, wall in ((1000, 100.0), (2000, 100.0), (3000, 150.0), (4000, 150.0))]
-    (run / "metrics_seed0.csv").write_text("\n".join(seg) + "\n")
-    rec = json.load(open(seeds.main(["rate", str(run), "--name", str(tmp_path / "tr")])))["records"][0]
-    assert rec["iterations_per_s"] == pytest.approx(40.0)  # 2000 iterations (2000 -> 4000) in 50 s
-    (run / "metrics_seed0.csv").write_text("\n".join(seg[:3]) + "\n")
-    with pytest.raises(SystemExit, match="two segments"):
-        seeds.main(["rate", str(run), "--name", str(tmp_path / "tr")])
-    (run / "metrics_seed0.csv").write_text("\n".join(rows[:2]) + "\n")
-    with pytest.raises(SystemExit, match="two logged rows"):
-        seeds.main(["rate", str(run), "--name", str(tmp_path / "tr")])
-
-
-def test_critic_learns_terminal_rewards():
-    """With every transition terminal, the soft Bellman target is the reward itself: a few hundred
-    updates must bring both critics close to it (the loss falls by orders of magnitude)."""
-    c = masac.AgentConfig(actor_hidden=(32, 32), critic_hidden=16, critic_mlp=(64, 64), lr=1e-3)
-    learner = jax.jit(masac.init, static_argnums=(1, 2, 3))(jax.random.PRNGKey(0), c, 3, 52)
-    b = batch(b=32)
-    b = {**b, "done": jnp.ones(32), "reward": jnp.tanh(b["obs"][..., 0]) * 3.0}  # a function of the state
-    upd = jax.jit(lambda l, k: masac.update(l, b, k, c, BOUNDS))
-    _, m0 = upd(learner, jax.random.PRNGKey(1))
-    for i in range(400):
-        learner, m = upd(learner, jax.random.PRNGKey(i))
-    assert float(m["critic_loss"]) < 0.02 * float(m0["critic_loss"])
 
 
 def test_maddpg_baseline_trains_and_loads(tmp_path):

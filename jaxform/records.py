@@ -1,0 +1,137 @@
+"""What the runs under a root hold, read back (each agent's final run, its evaluations per seed, each
+training run's budget), and the report's numbers as data: one record per table row (agent, filter, protocol, case), the mean and
+sd over the trained seeds that were each evaluated, written to benchmarks/results/reproduction.json by
+`python -m jaxform.report`.
+
+    {"records": [{"agent", "filter", "protocol", "case", "seeds", "success", "success_sd", "collision",
+                  "timeout", "formation_error_m", "formation_error_sd_m", "final_formation_error_m",
+                  "time_s", "train_wall_s"}, ...]}
+
+For the S-path, `success` is the share of targets reached (the paper's "goals"). The sd is the
+population sd over seeds (0 with one seed); `time_s` is the mean over seeds of the successful episodes'
+mean time (NaN, written null, where a seed had none). `train_wall_s` sums the agent's training stages
+(their metrics' last wall-clock, which counts across resumes).
+"""
+
+from __future__ import annotations
+
+import csv
+import glob
+import json
+import math
+import os
+from typing import Optional
+
+import numpy as np
+
+from .protocols import PROTOCOLS
+from .results import overrides_tag, seed_tag
+
+FILTERS = ("paper", "certified", "off")
+
+
+def agent_dir(root: str, agent: str) -> Optional[str]:
+    """The agent's final run: stage 2 if it exists, else stage 1 (dmpc: its own directory)."""
+    for name in ((agent,) if agent == "dmpc" else (f"{agent}_stage2", f"{agent}_stage1")):
+        d = os.path.join(root, name)
+        if os.path.isdir(d):
+            return d
+    return None
+
+
+def read_eval(run: str, protocol: str, filt: str, agent_seed: int = 0, overrides=()) -> Optional[dict]:
+    """`run/eval/<protocol>_<filt>[_seed<agent_seed>][_<override>...].json` as written by `jaxform.evaluate`,
+    with its path; None if absent."""
+    path = os.path.join(run, "eval", f"{protocol}_{filt}{seed_tag(agent_seed)}{overrides_tag(overrides)}.json")
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        res = json.load(f)
+    res["path"] = path
+    return res
+
+
+def load_eval(root: str, agent: str, protocol: str, filt: str) -> Optional[dict]:
+    d = agent_dir(root, agent)
+    return read_eval(d, protocol, filt) if d else None
+
+
+def load_evals(root: str, agent: str, protocol: str, filt: str) -> list:
+    """Seed 0's evaluation, then those of seeds 1, 2, ... (`_seedS`, `jaxform.evaluate --agent-seed S`)
+    up to the first one missing; [] without seed 0's."""
+    d = agent_dir(root, agent)
+    out = []
+    while d and (r := read_eval(d, protocol, filt, len(out))) is not None:
+        out.append(r)
+    return out
+
+
+def training_summary(run: str) -> Optional[dict]:
+    """Budget and wall-clock of a training run, from its config and metrics."""
+    files = sorted(glob.glob(os.path.join(run, "metrics_seed*.csv")))
+    if not files:
+        return None
+    with open(files[0]) as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return None
+    last = rows[-1]
+    return {"run": run, "seeds": len(files), "env_steps": int(float(last["env_steps"])),
+            "wall_s": float(last["wall_s"]), "iteration": int(float(last["iteration"]))}
+
+
+def _mean_sd(xs):
+    xs = [float(x) for x in xs]
+    if not xs or any(math.isnan(x) for x in xs):
+        return float("nan"), float("nan")
+    return float(np.mean(xs)), float(np.std(xs))
+
+
+def train_wall_s(root: str, agent: str):
+    """Seconds of training over the agent's stages (None for controllers and agents not trained)."""
+    walls = [t["wall_s"] for stage in ("stage1", "stage2")
+             if (t := training_summary(os.path.join(root, f"{agent}_{stage}")))]
+    return float(sum(walls)) if walls else None
+
+
+def agent_records(root: str, agent: str) -> list:
+    """Every (protocol, filter) the agent's final run was evaluated on, a record per case."""
+    out = []
+    for protocol in PROTOCOLS:
+        for filt in FILTERS:
+            evals = load_evals(root, agent, protocol, filt)
+            if not evals:
+                continue
+            for i, row in enumerate(evals[0]["rows"]):
+                rows = [e["rows"][i] for e in evals if i < len(e["rows"]) and e["rows"][i]["case"] == row["case"]]
+                if len(rows) < len(evals):
+                    raise ValueError(f"{agent}: the seeds' {protocol}_{filt} evaluations have different cases")
+                key = "goals_reached" if protocol == "spath" else "success"
+                success, success_sd = _mean_sd(r[key] for r in rows)
+                form, form_sd = _mean_sd(r["formation_error_m"] for r in rows)
+                final = _mean_sd(r.get("final_formation_error_m", float("nan")) for r in rows)[0]
+                out.append({"agent": agent, "filter": filt, "protocol": protocol, "case": row["case"],
+                            "seeds": len(rows), "success": success, "success_sd": success_sd,
+                            "collision": _mean_sd(r["collision"] for r in rows)[0],
+                            "timeout": _mean_sd(r["timeout"] for r in rows)[0],
+                            "formation_error_m": form, "formation_error_sd_m": form_sd,
+                            "final_formation_error_m": final,
+                            "time_s": _mean_sd(r["time_s"] for r in rows)[0],
+                            "train_wall_s": train_wall_s(root, agent)})
+    return out
+
+
+def agents(root: str) -> list:
+    """The agents under root: every <agent>_stage{1,2} directory's agent, and dmpc."""
+    names = sorted({d.rsplit("_stage", 1)[0] for d in os.listdir(root) if "_stage" in d})
+    return [a for a in names + ["dmpc"] if agent_dir(root, a)]
+
+
+def write(root: str, path: str) -> str:
+    recs = [r for a in agents(root) for r in agent_records(root, a)]
+    # JSON has no NaN: a cell with no value is null
+    clean = [{k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in r.items()} for r in recs]
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path, "w") as f:
+        json.dump({"root": root, "records": clean}, f, indent=2)
+    return path

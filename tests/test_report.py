@@ -1,0 +1,303 @@
+"""The report, the summaries over seeds, and benchmarks/reproduce.sh's resume logic, on fake run directories."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from jaxform import config, env, episodes, protocols, train
+
+CONFIGS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "configs")
+P = env.EnvParams()
+
+
+def _four_scored_episodes() -> dict:
+    """One goal-protocol row from four episodes: 2 successes, 1 collision (an obstacle and a robot), 1
+    stuck timeout."""
+    case = protocols.cases("goal", P, 4)[0]
+    rec = {"outcome": np.array([1, 1, 2, 3]), "length": np.array([100, 300, 50, 500]), "goals": np.zeros(4, int),
+           "target_timeouts": np.zeros(4, int), "stuck": np.array([False, False, False, True]),
+           "hit": np.array([0, 0, 6, 0]),  # the collision touched an obstacle and a robot
+           "formation_error": np.array([0.2, 0.4, 1.0, 0.6]), "final_formation_error": np.array([0.1, 0.3, 0.8, 0.4]),
+           "interventions": np.zeros(4),
+           "min_clearance": np.array([0.3, 0.2, 0.1, 0.5]), "return": np.array([1.0, 2.0, -3.0, 4.0])}
+    return episodes.summarise(case, rec)
+
+
+def test_report_on_a_fake_run_directory(tmp_path):
+    from jaxform import report, train
+
+    root = tmp_path / "repro"
+    row = _four_scored_episodes()
+    assert row["success"] == 0.5 and row["collision"] == 0.25 and row["timeout"] == 0.25
+    assert (row["collision_wall"], row["collision_obstacle"], row["collision_robot"]) == (0.0, 0.25, 0.25)
+    assert row["time_s"] == pytest.approx(20.0) and row["formation_error_m"] == pytest.approx(0.55)
+    assert row["final_formation_error_m"] == pytest.approx(0.4)
+    for agent, filt in (("ours_stage1", "paper"), ("dmpc", "off")):
+        d = root / agent / "eval"
+        d.mkdir(parents=True)
+        (d / f"goal_{filt}.json").write_text(json.dumps({"protocol": "goal", "filter": filt, "seed": 0, "rows": [row],
+                                                         "agent": agent, "wall_s": 3.0}))
+    no_goal = dict(row, time_s=float("nan"), time_std_s=float("nan"))  # as evaluate writes a case with no success
+    for filt, r in (("certified", row), ("paper", no_goal)):  # our other tables show each filter, certified first
+        (root / "ours_stage1" / "eval" / f"configs_{filt}.json").write_text(json.dumps(
+            {"protocol": "configs", "filter": filt, "seed": 0, "rows": [r], "agent": "ours_stage1", "wall_s": 1.0}))
+    with open(root / "ours_stage1" / "metrics_seed0.csv", "w") as f:
+        f.write(",".join(train.COLUMNS) + "\n" + ",".join(["1"] * len(train.COLUMNS)) + "\n")
+    page = tmp_path / "docs" / "reproduction.md"
+    page.parent.mkdir()
+    page.write_text("# old generated part\nstale\n" + report.HAND_WRITTEN + "\nhand-written\n")
+    out = report.report(str(root), str(page))
+    text = open(out).read()
+    ours = next(line for line in text.splitlines() if line.startswith("| **Ours**"))
+    assert "50.0% (99.5%)" in ours and "25.0% (0%)" in ours and "not run" in ours
+    dmpc = next(line for line in text.splitlines() if line.startswith("| **DMPC**"))
+    assert "50.0% (13.9%)" in dmpc
+    assert "| **MASAC** | not run (58%)" in text
+    assert ours.endswith("| 1 it, 0 min |") and dmpc.endswith("| - |") and "budget" not in text
+    assert "formation shaping" not in text  # an optional row appears only once its agent is trained
+    d = root / "ours_fp_stage1" / "eval"
+    d.mkdir(parents=True)
+    (d / "goal_certified.json").write_text(json.dumps({"protocol": "goal", "filter": "certified", "seed": 0,
+                                                       "rows": [row], "agent": "ours_fp_stage1", "wall_s": 3.0}))
+    text2 = open(report.report(str(root), str(tmp_path / "docs2" / "reproduction.md"))).read()
+    fp = [line for line in text2.splitlines() if line.startswith("| **Ours, formation shaping")]
+    assert len(fp) == 2 and "50.0% (99.5%)" in fp[1] and "50.0%" not in fp[0]  # the certified row has it
+    # the hand-written part is kept as it was, once, and the old generated part is replaced
+    assert text.count("hand-written") == 1 and "stale" not in text and "hand-written" not in text2
+    assert "4 evaluation files under" in text  # goal_paper, goal_off (dmpc), configs_certified, configs_paper
+    # A second trained seed's evaluation (`--agent-seed 1`) turns the row into the mean ± sd over seeds,
+    # by hand: success (0.5 + 0.7) / 2 = 60.0%, sd 10.0; collisions 25% in both.
+    (root / "ours_stage1" / "eval" / "goal_paper_seed1.json").write_text(json.dumps(
+        {"protocol": "goal", "filter": "paper", "seed": 0, "rows": [dict(row, success=0.7, timeout=0.05)],
+         "agent": "ours_stage1", "agent_seed": 1, "wall_s": 3.0}))
+    text3 = open(report.report(str(root), str(tmp_path / "docs3" / "reproduction.md"))).read()
+    ours3 = next(line for line in text3.splitlines() if line.startswith("| **Ours**"))
+    assert ours3.startswith("| **Ours** (2 seeds) | 60.0 ± 10.0% (99.5%) | 25.0 ± 0.0% (0%) | 15.0 ± 10.0% (0.5%) |")
+    assert "not run" in ours3 and "mean ± sd over the trained seeds" in text3
+    assert "mean ± sd over the trained seeds" not in text
+    configs = text.split("## Table configs")[1].split("## Table config_obst")[0]
+    assert configs.index("`configs_certified.json`") < configs.index("`configs_paper.json`")
+    assert configs.count("| no obstacles | 50.0% | 25.0% | 25.0% |") == 2
+    assert "| 25.0% | 20.0 | 0.55 |" in configs and "| 25.0% | - | 0.55 |" in configs and "nan" not in configs
+    assert "## Table gener" in text and text.split("## Table gener")[1].split("##")[0].count("not run") == 1
+    assert (tmp_path / "docs" / "figures" / "repro_curves_stage1.png").exists()
+    assert "The stage1 curves in numbers" in text  # its one log row: 1 collision in 1 episode
+    assert "| ours_stage1 | 0.00 | 1.00 ± 0.00 | 1.00 ± 0.00 | 100.0 |" in text
+    assert report.main(["--root", str(tmp_path / "missing")]) == 2
+
+
+def test_curve_table_by_hand(tmp_path):
+    """Fig. filter in numbers, on two fake runs logged at different intervals: the shortest run's steps
+    pick the rows, each run is read at its last row by then, collisions per 100 episodes per interval."""
+    from jaxform import report, train
+
+    def write(run, seed, its, steps_per_it, err):
+        run.mkdir(exist_ok=True)
+        with open(run / f"metrics_seed{seed}.csv", "w") as f:
+            f.write(",".join(train.COLUMNS) + "\n")
+            for it in its:
+                row = dict.fromkeys(train.COLUMNS, 0.0)
+                row.update(iteration=it, env_steps=steps_per_it * it, episodes=10, goals_per_episode=0.5,
+                           formation_error=err(it), collisions=it - 1)
+                f.write(",".join(str(row[c]) for c in train.COLUMNS) + "\n")
+
+    a, b = tmp_path / "a_stage1", tmp_path / "b_stage1"
+    write(a, 0, range(1, 9), 100_000, lambda it: it)  # 8 rows, 0.1 M steps apart
+    write(a, 1, range(1, 9), 100_000, lambda it: it + 2)
+    write(b, 0, range(1, 17), 50_000, lambda it: 0.1 * it)  # 16 rows over the same 0.8 M steps
+    lines = report.curve_table([str(a), str(b)], window=1)
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in lines[2:]]
+    # fractions 1/8 .. 1 of a's 8 rows: its rows 1, 2, 4, 6, 8
+    assert [r[1] for r in rows] == ["0.10", "0.20", "0.40", "0.60", "0.80"] * 2
+    assert [r[0] for r in rows] == ["a_stage1"] * 5 + ["b_stage1"] * 5
+    # a at its 4th row (0.4 M steps): error 4 and 6 -> 5.00 ± 1.00; collisions in rows 3-4: (2 + 3) * 2 seeds
+    # over 40 episodes -> 25.0 per 100
+    assert rows[2][2:] == ["5.00 ± 1.00", "0.50 ± 0.00", "25.0"]
+    # b at 0.4 M steps is at its 8th row: error 0.8; its rows 5-8 since 0.2 M: (4 + 5 + 6 + 7) / 40 -> 55.0
+    assert rows[7][2:] == ["0.80 ± 0.00", "0.50 ± 0.00", "55.0"]
+    assert rows[0][2:] == ["2.00 ± 1.00", "0.50 ± 0.00", "0.0"]  # a's first row: no collision yet
+
+
+def test_seeds_sims_on_a_fake_run_directory(tmp_path, capsys):
+    """python -m jaxform.seeds sims: the sims cells of each run and seed, "not run" where an evaluation is
+    missing, the mean ± sd over seeds, and the records written with the machine and the command."""
+    from jaxform import seeds, train
+
+    row = _four_scored_episodes()
+    run = tmp_path / "ft_stage2"
+    (run / "eval").mkdir(parents=True)
+    (run / "config.yaml").write_text("env:\n  w_formation_progress: 1000.0\n")
+    (run / "eval" / "goal_paper.json").write_text(json.dumps({"rows": [row]}))
+    with open(run / "metrics_seed0.csv", "w") as f:
+        f.write(",".join(train.COLUMNS) + "\n" + ",".join(["2000"] * len(train.COLUMNS)) + "\n")
+    path = seeds.main(["sims", str(run), "--name", str(tmp_path / "summary")])
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith(f"{run}, seed 0: "))
+    assert line.startswith(f"{run}, seed 0: 50.0% | 25.0% | 25.0% | not run")
+    doc = json.load(open(path))
+    assert doc["records"][0]["shaping"]["w_formation_progress"] == 1000.0
+    assert doc["records"][0]["training"]["iteration"] == 2000
+    assert doc["records"][0]["rows"]["goal"]["success"] == 0.5 and doc["records"][0]["rows"]["spath"] is None
+    assert doc["machine"]["jax"] and doc["command"].startswith("python")
+    with pytest.raises(SystemExit, match="no config.yaml"):
+        seeds.main(["sims", str(tmp_path / "missing")])
+    # Two trained seeds: a row each and their mean ± population sd, by hand: success (0.5 + 0.7) / 2 = 0.6,
+    # sd 0.1; the S-path is "not run" since no seed has it.
+    (run / "eval" / "goal_paper_seed1.json").write_text(json.dumps({"rows": [dict(row, success=0.7, timeout=0.05)]}))
+    path = seeds.main(["sims", str(run), "--name", str(tmp_path / "seeds"), "--agent-seeds", "0,1"])
+    out = capsys.readouterr().out.splitlines()
+    assert [x.split(":")[0] for x in out if x.startswith(f"{run}")] == [f"{run}, seed 0", f"{run}, seed 1"]
+    sp = json.load(open(path))["spread"][0]
+    assert sp["agent_seeds"] == [0, 1] and sp["mean_sd"]["goal"]["success"] == pytest.approx([0.6, 0.1])
+    assert sp["mean_sd"]["spath"] is None
+    with pytest.raises(SystemExit, match="agent-seeds"):
+        seeds.main(["sims", str(run), "--agent-seeds", "0,x"])
+    # --set reads the evaluation run with that override (the file name jaxform.evaluate gives it), not the plain one.
+    (run / "eval" / "goal_paper_seed1_filter.solver=exact.json").write_text(json.dumps({"rows": [dict(row, success=0.9)]}))
+    doc = json.load(open(seeds.main(["sims", str(run), "--name", str(tmp_path / "exact"), "--agent-seeds", "1",
+                                     "--set", "filter.solver=exact"])))
+    assert doc["records"][0]["rows"]["goal"]["success"] == 0.9 and doc["records"][0]["overrides"] == ["filter.solver=exact"]
+    assert doc["records"][0]["rows"]["goal_obstacles"] is None
+
+
+def test_seeds_cases_by_hand(tmp_path, capsys):
+    """python -m jaxform.seeds cases: each case's mean ± population sd over the seeds' evaluation files (with
+    an override's file name), and a clear error for a seed that was not evaluated."""
+    from jaxform import seeds
+
+    run = tmp_path / "r"
+    (run / "eval").mkdir(parents=True)
+    for tag, succ in (("", (0.5, 0.9)), ("_seed1", (0.7, 0.5))):
+        rows = [{"case": c, "success": x, "collision": 0.1, "timeout": 0.9 - x} for c, x in zip(("3 dynamic", "4 dynamic"), succ)]
+        (run / "eval" / f"more_obstacles_certified{tag}_filter.solver=exact.json").write_text(json.dumps({"rows": rows}))
+    (run / "config.yaml").write_text("env: {}\n")
+    args = ["cases", str(run), "--protocol", "more_obstacles", "--set", "filter.solver=exact", "--name", str(tmp_path / "cs")]
+    rec = json.load(open(seeds.main(args + ["--agent-seeds", "0,1"])))["records"][0]
+    # (0.5 + 0.7) / 2 = 0.6, sd 0.1; (0.9 + 0.5) / 2 = 0.7, sd 0.2
+    assert rec["cases"]["3 dynamic"]["success_mean_sd"] == pytest.approx([0.6, 0.1])
+    assert rec["cases"]["4 dynamic"]["success_mean_sd"] == pytest.approx([0.7, 0.2])
+    assert rec["cases"]["4 dynamic"]["timeout"] == pytest.approx([0.0, 0.4])
+    assert "| 3 dynamic | success 60.0 ± 10.0%" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match=r"seed\(s\) \[2\]"):
+        seeds.main(args + ["--agent-seeds", "0,2"])
+
+
+def test_reproduce_script_skips_finished_runs_and_resumes_interrupted_ones(tmp_path):
+    """benchmarks/reproduce.sh's `stage`: a run with its final evaluation is skipped, one with checkpoints
+    only is resumed from them (without the --set arguments, which --resume refuses), a new one is trained."""
+    import subprocess
+
+    script = open(os.path.join(CONFIGS, "..", "benchmarks", "reproduce.sh")).read()
+    stage = script[script.index("stage() {"):script.index("\n}\n", script.index("stage() {")) + 3]
+    fake = tmp_path / "bin"
+    fake.mkdir()
+    (fake / "python").write_text('#!/bin/sh\necho "python $*" >> "$ROOT/calls"\n')
+    (fake / "python").chmod(0o755)
+    root = tmp_path / "root"
+    (root / "done" / "checkpoints").mkdir(parents=True)
+    (root / "done" / "eval").mkdir()
+    (root / "done" / "eval" / "goal_paper.json").write_text("{}")
+    (root / "cut" / "checkpoints").mkdir(parents=True)
+    body = stage + "for r in done cut new; do stage $r --config c.yaml --set train.name=$r; done\n"
+    subprocess.run(["bash", "-c", body], check=True, env={**os.environ, "ROOT": str(root), "PATH": f"{fake}:{os.environ['PATH']}"})
+    assert (root / "calls").read_text().splitlines() == [
+        f"python -m jaxform.train --resume {root}/cut", "python -m jaxform.train --config c.yaml --set train.name=new"]
+
+
+def test_seeds_training_on_fake_metrics(tmp_path):
+    """python -m jaxform.seeds training: each seed's collisions in all, per half and in the first row, its
+    tail formation error and the episodes until the smoothed error is below 1.0 m, computed by hand."""
+    from jaxform import seeds
+
+    run = tmp_path / "fake_stage1"
+    run.mkdir()
+    fe = [3.0, 2.0, 1.5, 0.8, 0.4]
+    for s, collisions in enumerate([(5, 3, 2, 1, 0), (9, 1, 0, 2, 0)]):
+        rows = [",".join(train.COLUMNS)]
+        rows += [",".join(str(v) for v in (1000 * (i + 1), 64000 * (i + 1), 10, -5, 1, fe[i], c, 0, 0, 1, 1, 0.2, i, 0))
+                 for i, c in enumerate(collisions)]
+        (run / f"metrics_seed{s}.csv").write_text("\n".join(rows) + "\n")
+    (run / "config.yaml").write_text("env: {}\n")
+    path = seeds.main(["training", str(run), "--name", str(tmp_path / "summary")])
+    rec = json.load(open(path))["records"][0]
+    # Five rows: the first half is rows 0-1, the second rows 2-4.
+    assert [(x["collisions"], x["collisions_first_half"], x["collisions_second_half"], x["collisions_first_row"])
+            for x in rec["seeds"]] == [(11, 8, 3, 5), (12, 10, 2, 9)]
+    assert rec["mean_sd"]["collisions_first_half"] == pytest.approx([9.0, 1.0])
+    # The tail is the last row (10% of 5 rows, at least one); the 5-row moving average "same" of fe is
+    # 2.17, 1.83, 1.54, 1.18, 0.90: first below 1.0 m at the fifth row, after 5 x 10 episodes.
+    assert rec["seeds"][0]["formation_error_last10"] == pytest.approx(0.4)
+    assert rec["seeds"][0]["episodes_to_1m"] == 50 and rec["seeds"][0]["episodes_to_0.5m"] is None
+    # --rows 2: only the first two rows, halves of one row each.
+    rec = json.load(open(seeds.main(["training", str(run), "--rows", "2", "--name", str(tmp_path / "s2")])))["records"][0]
+    assert [(x["collisions_first_half"], x["collisions_second_half"]) for x in rec["seeds"]] == [(5, 3), (9, 1)]
+    with pytest.raises(SystemExit, match="not a training run"):
+        seeds.main(["training", str(tmp_path / "missing")])
+
+
+def test_seeds_rate_on_fake_metrics(tmp_path):
+    """python -m jaxform.seeds rate: iterations/s between the first and the last logged row (the first holds
+    the compile), times envs x seeds for env-steps/s, by hand."""
+    import yaml
+
+    from jaxform import seeds
+    run = tmp_path / "r"
+    run.mkdir()
+    sections = config.load_dict({"train": {"seeds": 3, "envs": 64, "iterations": 10000, "segment": 1000}})
+    (run / "config.yaml").write_text(yaml.safe_dump(config.to_dict(sections)))
+    rows = [",".join(train.COLUMNS)] + [",".join(str(v) for v in (it, 64 * it, 10, 0, 1, 1, 0, 0, 0, 1, 1, 0.2, wall, 0))
+                                        for it, wall in ((1000, 100.0), (2000, 150.0), (3000, 200.0))]
+    (run / "metrics_seed0.csv").write_text("\n".join(rows) + "\n")
+    rec = json.load(open(seeds.main(["rate", str(run), "--name", str(tmp_path / "tr")])))["records"][0]
+    assert rec["iterations_per_s"] == pytest.approx(20.0)  # 2000 iterations in 100 s
+    assert rec["env_steps_per_s"] == pytest.approx(20.0 * 64 * 3) and rec["first_row_s"] == 100.0
+    # Rows of one segment share its end time: the clock starts at the first segment's last row.
+    seg = [",".join(train.COLUMNS)] + [",".join(str(v) for v in (it, 64 * it, 10, 0, 1, 1, 0, 0, 0, 1, 1, 0.2, wall, 0))
+                                       for it, wall in ((1000, 100.0), (2000, 100.0), (3000, 150.0), (4000, 150.0))]
+    (run / "metrics_seed0.csv").write_text("\n".join(seg) + "\n")
+    rec = json.load(open(seeds.main(["rate", str(run), "--name", str(tmp_path / "tr")])))["records"][0]
+    assert rec["iterations_per_s"] == pytest.approx(40.0)  # 2000 iterations (2000 -> 4000) in 50 s
+    (run / "metrics_seed0.csv").write_text("\n".join(seg[:3]) + "\n")
+    with pytest.raises(SystemExit, match="two segments"):
+        seeds.main(["rate", str(run), "--name", str(tmp_path / "tr")])
+    (run / "metrics_seed0.csv").write_text("\n".join(rows[:2]) + "\n")
+    with pytest.raises(SystemExit, match="two logged rows"):
+        seeds.main(["rate", str(run), "--name", str(tmp_path / "tr")])
+
+
+def test_reproduction_json_records_by_hand(tmp_path):
+    """records.write: one record per (agent, filter, protocol, case) of each agent's final run, means and
+    population sds over the seeds evaluated, the S-path's success as its goals, training time over both
+    stages, NaN as null; and `python -m jaxform.report` writes it beside the page."""
+    from jaxform import records, report
+
+    root = tmp_path / "root"
+    row = _four_scored_episodes()  # success 0.5, collision 0.25, formation 0.55, final 0.4, time 20 s
+    for stage, wall in (("stage1", 100.0), ("stage2", 50.0)):
+        d = root / f"ours_{stage}"
+        (d / "eval").mkdir(parents=True)
+        cols = {c: "1" for c in train.COLUMNS}
+        cols.update(wall_s=str(wall), env_steps="64", iteration="1")
+        (d / "metrics_seed0.csv").write_text(",".join(cols) + "\n" + ",".join(cols.values()) + "\n")
+    ev = root / "ours_stage2" / "eval"
+    (ev / "goal_paper.json").write_text(json.dumps({"rows": [row]}))
+    (ev / "goal_paper_seed1.json").write_text(json.dumps({"rows": [dict(row, success=0.7, formation_error_m=0.35,
+                                                                       final_formation_error_m=0.2, time_s=30.0)]}))
+    path_row = dict(row, case="S-path", goals_reached=0.9, time_s=float("nan"), collisions_per_test=0.0, target_timeouts=0)
+    (ev / "spath_certified.json").write_text(json.dumps({"rows": [path_row]}))
+    (root / "ours_stage1" / "eval" / "goal_off.json").write_text(json.dumps({"rows": [dict(row, success=0.0)]}))
+    recs = json.load(open(records.write(str(root), str(tmp_path / "r.json"))))["records"]
+    assert [(r["agent"], r["filter"], r["protocol"], r["case"]) for r in recs] == [
+        ("ours", "paper", "goal", "no obstacles"), ("ours", "certified", "spath", "S-path")]  # stage 2 only
+    goal, spath = recs
+    # by hand: success (0.5 + 0.7) / 2 = 0.6, sd 0.1; formation (0.55 + 0.35) / 2 = 0.45, sd 0.1;
+    # final (0.4 + 0.2) / 2 = 0.3; time (20 + 30) / 2 = 25; training 100 + 50 s
+    assert goal["seeds"] == 2 and goal["success"] == pytest.approx(0.6) and goal["success_sd"] == pytest.approx(0.1)
+    assert goal["formation_error_m"] == pytest.approx(0.45) and goal["formation_error_sd_m"] == pytest.approx(0.1)
+    assert goal["final_formation_error_m"] == pytest.approx(0.3) and goal["time_s"] == pytest.approx(25.0)
+    assert goal["collision"] == pytest.approx(0.25) and goal["train_wall_s"] == pytest.approx(150.0)
+    assert spath["success"] == pytest.approx(0.9) and spath["success_sd"] == 0.0 and spath["time_s"] is None
+    out = tmp_path / "page.md"
+    assert report.main(["--root", str(root), "--out", str(out), "--json", str(tmp_path / "r2.json")]) == 0
+    assert json.load(open(tmp_path / "r2.json"))["records"] == recs
