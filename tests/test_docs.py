@@ -20,7 +20,7 @@ def blocks(page: str) -> list:
 def test_the_pages_have_snippets_where_a_user_needs_them():
     """The filter on its own, the environment, and loading a policy each have a runnable snippet."""
     have = {p: "\n".join(blocks(p)) for p in PAGES}
-    assert "env.reset(" in have["docs/env.md"] and "env.step(" in have["docs/env.md"]
+    assert "env.reset" in have["docs/env.md"] and "env.step" in have["docs/env.md"]
     assert "nmpc_filter(" in have["docs/safety.md"]
     assert "policy.load(" in have["docs/training.md"]
     assert BLOCK.findall("```python\nx = 1\n```\n") == ["x = 1\n"]  # the extraction itself

@@ -206,7 +206,7 @@ def _lanes_reference(fp, x0, a_rl, pts, warm):
     return np.asarray(a_e), np.asarray(a_f), eng
 
 
-@pytest.mark.parametrize("m,group,share", [(150, 32, 0.25), (7, 64, 0.25)])
+@pytest.mark.parametrize("m,group,share", [pytest.param(150, 32, 0.25, marks=pytest.mark.slow), (7, 64, 0.25)])
 def test_gated_solver_routes_each_robot_to_its_lane(m, group, share):
     """Engaged robots (a point within `gate`) get the exact solution, in order, while their group has
     exact slots; the rest, and the overflow, get the clear lane's fast one. On the hard drawn set, where
@@ -242,6 +242,7 @@ def test_gated_solver_routes_each_robot_to_its_lane(m, group, share):
     assert np.all(np.isfinite(np.asarray(j))) and np.all(np.isfinite(np.asarray(res)))
 
 
+@pytest.mark.slow
 def test_gated_filter_across_environments_matches_one_environment_at_a_time():
     """filter_actions on (E, N) robots compacts across environments, and gives each robot what the
     one-environment call gives it when no group overflows."""

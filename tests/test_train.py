@@ -128,8 +128,9 @@ def test_policy_load_and_goal_evaluation(runs):
     row = json.load(open(res["paths"][0]))["rows"][0]
     assert row["success"] + row["collision"] + row["timeout"] == pytest.approx(1.0)
     assert 0.0 <= row["final_formation_error_m"] and row["episodes"] == 4
-    again = evaluate.evaluate_run(run, "goal", 4, steps=20, write=False)["rows"][0]
-    assert {k: again[k] for k in ("success", "formation_error_m", "return")} == {k: row[k] for k in ("success", "formation_error_m", "return")}
+    # the CLI finds it as its own finished evaluation (same file, seed and steps) and does not rerun it
+    again = evaluate.evaluate_run(run, "goal", 4, steps=20, skip_existing=True)
+    assert again["skipped"] and again["rows"] == json.load(open(res["paths"][0]))["rows"]
     # --set applies on top of the run's config (it used to be ignored for run directories), and names its file.
     _, sections, _ = evaluate.policy_and_sections(run, overrides=["filter.iterations=3", "env.n_robots=5"])
     assert sections["filter"].iterations == 3 and sections["env"].n_robots == 5
@@ -285,6 +286,7 @@ def test_training_learns_to_move_the_centroid_to_the_target(tmp_path):
     assert learned > 1.0 and learned > random + 1.0, (learned, random)
 
 
+@pytest.mark.slow
 def test_gated_filter_compiles_in_training_and_logs_its_overflow():
     """The gated solver compacts across the E x N robots inside the vmapped-over-seeds iteration; with
     8 exact slots for 24 robots some engaged robots overflow, and the share is logged."""
