@@ -88,22 +88,25 @@ def learner_shapes(sections):
     return jax.eval_shape(lambda: jax.vmap(init)(jax.random.split(jax.random.PRNGKey(0), tc.seeds)))
 
 
-def restore_learner(path: str, sections):
-    """Only the learner (networks, optimisers, temperature) of the full checkpoint at `path`, saved by a
-    run with `sections`. At 3 seeds the replay buffers alone are ~4 GB, and restoring the whole state
-    for its learner ran a 24 GB machine out of memory."""
+def restore_learner(path: str, sections, fill=None):
+    """Only the learner (networks, optimisers, temperature, multiplier) of the full checkpoint at `path`,
+    saved by a run with `sections`. At 3 seeds the replay buffers alone are ~4 GB, and restoring the
+    whole state for its learner ran a 24 GB machine out of memory. A leaf the checkpoint lacks (saved
+    before that leaf existed) comes from `fill` (a learner of the same structure), else zeros."""
     import orbax.checkpoint as ocp
 
     like = learner_shapes(sections)
-    # the keys _flat gave the learner inside the saved TrainState
-    abstract = {".learner" + k: v for k, v in _flat(like).items()}
+    abstract = {".learner" + k: v for k, v in _flat(like).items()}  # _flat's keys, as saved
     with ocp.PyTreeCheckpointer() as ck:
         saved = ck.restore(path, args=ocp.args.PyTreeRestore(
             item=abstract, restore_args=ocp.checkpoint_utils.construct_restore_args(abstract), partial_restore=True))
+    # a key the checkpoint lacks comes back as its abstract shape (orbax's partial restore), or not at all
+    saved = {k: v for k, v in saved.items() if not isinstance(v, jax.ShapeDtypeStruct)}
     paths, treedef = jax.tree_util.tree_flatten_with_path(like)
     keys = [".learner" + jax.tree_util.keystr(k) for k, _ in paths]
-    return jax.tree_util.tree_unflatten(treedef, [jnp.asarray(saved[k]) if k in saved else jnp.zeros(v.shape, v.dtype)
-                                                  for k, (_, v) in zip(keys, paths)])
+    fills = jax.tree.leaves(fill) if fill is not None else [jnp.zeros(v.shape, v.dtype) for _, v in paths]
+    return jax.tree_util.tree_unflatten(treedef, [jnp.asarray(saved[k]) if k in saved else f
+                                                  for k, f in zip(keys, fills)])
 
 
 def load_actor(run_dir: str, seed: int = 0, checkpoint: int | None = None):

@@ -199,7 +199,7 @@ def train(sections, run_dir: str, resume: bool = False, progress: bool = True, l
             raise cfg_mod.ConfigError("train.init_from", f"no checkpoint in {tc.init_from}")
         # The source run's own structure (its scenario may have other obstacle slots); only its
         # agents are taken: stage 2 starts from stage 1's agents (paper V).
-        ts = ts.replace(learner=ck.restore_learner(src, ck.load_sections(tc.init_from)))
+        ts = ts.replace(learner=ck.restore_learner(src, ck.load_sections(tc.init_from), fill=ts.learner))
     prior_wall = 0.0
     if resume:
         src = ck.latest_checkpoint(run_dir)

@@ -321,3 +321,24 @@ def test_training_stores_the_formation_cost_and_moves_its_multiplier():
     for _ in range(3):
         ts, m = jax.jit(jax.vmap(train.make_iteration(s)))(ts, None)
     assert float(np.exp(ts.learner.log_lambda[0])) > lam0 and float(m["formation_lambda"][0]) > lam0
+
+
+def test_restore_learner_fills_a_leaf_the_checkpoint_lacks(tmp_path):
+    """A checkpoint saved before a learner leaf existed (here the formation multiplier): init_from and
+    policy loading read every leaf it has, and take the missing one from `fill` (zeros without)."""
+    import orbax.checkpoint as ocp
+
+    from jaxform import checkpoint
+
+    s = tiny_sections()
+    ts = train.init_seeds(s)
+    flat = checkpoint._flat(ts)
+    del flat[".learner.log_lambda"]
+    with ocp.StandardCheckpointer() as ck:
+        ck.save(str(tmp_path / "old"), flat)
+    fill = ts.learner.replace(log_lambda=ts.learner.log_lambda + 1.5)
+    got = checkpoint.restore_learner(str(tmp_path / "old"), s, fill=fill)
+    np.testing.assert_allclose(np.asarray(got.log_lambda), np.asarray(fill.log_lambda))
+    for a, b in zip(jax.tree.leaves(got.actor), jax.tree.leaves(ts.learner.actor)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert float(checkpoint.restore_learner(str(tmp_path / "old"), s).log_lambda[0]) == 0.0
