@@ -105,13 +105,15 @@ def test_critic_learns_terminal_rewards():
 
 
 def test_formation_multiplier_by_hand():
-    """agent.formation_limit: the critics learn r - lambda * cost; log lambda moves by lambda_lr x (fresh cost
+    """agent.formation_limit: the critics learn (r - lambda cost) / (1 + lambda); log lambda moves by lambda_lr x (fresh cost
     - limit), within its bounds; with the limit at 0 (the paper) nothing changes."""
     c = masac.AgentConfig(formation_limit=0.3, init_lambda=2.0, lambda_lr=0.1, lambda_max=10.0)
     learner = masac.init(jax.random.PRNGKey(0), c, 3, 52)
     assert float(jnp.exp(learner.log_lambda)) == pytest.approx(2.0)
     b = {"reward": jnp.ones((4, 3)), "cost": jnp.full((4, 3), 0.5)}
-    np.testing.assert_allclose(np.asarray(masac.constrained_reward(learner, b, c)), 1.0 - 2.0 * 0.5, rtol=1e-6)
+    b = {"reward": jnp.ones((4, 3)), "cost": jnp.full((4, 3), 0.25)}
+    # (1 - 2 x 0.25) / (1 + 2) = 1/6
+    np.testing.assert_allclose(np.asarray(masac.constrained_reward(learner, b, c)), 1.0 / 6.0, rtol=1e-6)
     up = masac.lambda_step(learner.log_lambda, jnp.float32(0.8), c)  # 0.5 m over the limit
     assert float(up - learner.log_lambda) == pytest.approx(0.1 * 0.5, rel=1e-5)
     down = masac.lambda_step(learner.log_lambda, jnp.float32(0.1), c)
@@ -130,6 +132,6 @@ def test_formation_multiplier_rises_in_an_update_while_the_formation_is_loose():
     learner = masac.init(jax.random.PRNGKey(0), c, 3, 52)
     b = {**batch(), "cost": jnp.full((16, 3), 1.0)}
     new, m = masac.update(learner, b, jax.random.PRNGKey(1), c, BOUNDS, jnp.float32(1.0))
-    assert float(m["formation_lambda"]) == pytest.approx(float(jnp.exp(0.5 * 0.8)), rel=1e-5)
+    assert float(m["formation_lambda"]) == pytest.approx(c.init_lambda * float(jnp.exp(0.5 * 0.8)), rel=1e-5)
     _, m_off = masac.update(learner, b, jax.random.PRNGKey(1), c.replace(formation_limit=0.0), BOUNDS, jnp.float32(1.0))
-    assert float(m_off["formation_lambda"]) == pytest.approx(1.0) and float(m_off["critic_loss"]) != float(m["critic_loss"])
+    assert float(m_off["formation_lambda"]) == pytest.approx(c.init_lambda) and float(m_off["critic_loss"]) != float(m["critic_loss"])

@@ -33,12 +33,14 @@ class AgentConfig:
     target_entropy: float = -2.0  # per robot: minus the action dimension
     explore_std: float = 0.1  # MADDPG: Gaussian exploration noise, as a fraction of the control range
     # Formation as a constraint (beyond the paper; 0 = off): keep each robot's mean |d_ij - d_ref| at most
-    # this many metres. The critics learn r - lambda * cost, lambda learned by dual ascent like the
-    # temperature, on the fresh transitions' cost (docs/training.md).
+    # this many metres. The critics learn (r - lambda * cost) / (1 + lambda), lambda learned by dual ascent
+    # like the temperature, on the fresh transitions' cost (docs/training.md). Normalised by 1 + lambda so
+    # the critic's targets keep their scale as lambda grows: unnormalised, lambda reached 100 within 10k
+    # updates and the training collapsed (docs/notes.md).
     formation_limit: float = 0.0
-    init_lambda: float = 1.0  # the multiplier's start, in reward units (after env.reward_scale) per metre
-    lambda_lr: float = 1e-3  # step of log lambda per update, per metre of violation
-    lambda_max: float = 1000.0
+    init_lambda: float = 0.1  # the multiplier's start, in reward units (after env.reward_scale) per metre
+    lambda_lr: float = 5e-4  # step of log lambda per update, per metre of violation
+    lambda_max: float = 100.0
 
 
 @struct.dataclass
@@ -103,11 +105,12 @@ def alpha_loss(log_alpha, entropy, c: AgentConfig):
 
 
 def constrained_reward(learner: Learner, batch, c: AgentConfig) -> jax.Array:
-    """(B, N) the reward the critics learn: the env's, less lambda x each robot's formation cost when the
-    constraint is on (batch["cost"], metres)."""
+    """(B, N) the reward the critics learn: the env's, or with the constraint on (r - lambda cost) / (1 +
+    lambda), cost being each robot's formation error (batch["cost"], metres)."""
     if c.formation_limit <= 0:
         return batch["reward"]
-    return batch["reward"] - jax.lax.stop_gradient(jnp.exp(learner.log_lambda)) * batch["cost"]
+    lam = jax.lax.stop_gradient(jnp.exp(learner.log_lambda))
+    return (batch["reward"] - lam * batch["cost"]) / (1.0 + lam)
 
 
 def lambda_step(log_lambda, cost_now, c: AgentConfig):
