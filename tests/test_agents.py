@@ -111,9 +111,12 @@ def test_formation_multiplier_by_hand():
     learner = masac.init(jax.random.PRNGKey(0), c, 3, 52)
     assert float(jnp.exp(learner.log_lambda)) == pytest.approx(2.0)
     b = {"reward": jnp.ones((4, 3)), "cost": jnp.full((4, 3), 0.5)}
-    b = {"reward": jnp.ones((4, 3)), "cost": jnp.full((4, 3), 0.25)}
-    # (1 - 2 x 0.25) / (1 + 2) = 1/6
-    np.testing.assert_allclose(np.asarray(masac.constrained_reward(learner, b, c)), 1.0 / 6.0, rtol=1e-6)
+    b = {"reward": jnp.ones((4, 3)), "cost": jnp.full((4, 3), 0.25), "done": jnp.array([0.0, 0.0, 1.0, 0.0])}
+    # (1 - 2 x 0.25) / (1 + 2) = 1/6; a terminated row also pays gamma / (1 - gamma) = 99 x the cost:
+    # (1 - 2 x 0.25 x 100) / 3 = -49 / 3
+    got = np.asarray(masac.constrained_reward(learner, b, c))
+    np.testing.assert_allclose(got[[0, 1, 3]], 1.0 / 6.0, rtol=1e-5)
+    np.testing.assert_allclose(got[2], -49.0 / 3.0, rtol=1e-5)
     up = masac.lambda_step(learner.log_lambda, jnp.float32(0.8), c)  # 0.5 m over the limit
     assert float(up - learner.log_lambda) == pytest.approx(0.1 * 0.5, rel=1e-5)
     down = masac.lambda_step(learner.log_lambda, jnp.float32(0.1), c)

@@ -106,11 +106,15 @@ def alpha_loss(log_alpha, entropy, c: AgentConfig):
 
 def constrained_reward(learner: Learner, batch, c: AgentConfig) -> jax.Array:
     """(B, N) the reward the critics learn: the env's, or with the constraint on (r - lambda cost) / (1 +
-    lambda), cost being each robot's formation error (batch["cost"], metres)."""
+    lambda), cost being each robot's formation error (batch["cost"], metres). A terminated transition is
+    also charged the cost it would have kept paying, gamma cost / (1 - gamma): otherwise ending the
+    episode (a collision, a stuck robot) escapes the cost, and as lambda grew the robots learned to crash
+    (docs/notes.md)."""
     if c.formation_limit <= 0:
         return batch["reward"]
     lam = jax.lax.stop_gradient(jnp.exp(learner.log_lambda))
-    return (batch["reward"] - lam * batch["cost"]) / (1.0 + lam)
+    cost = batch["cost"] * (1.0 + batch["done"][:, None] * c.gamma / (1.0 - c.gamma))  # (B, N)
+    return (batch["reward"] - lam * cost) / (1.0 + lam)
 
 
 def lambda_step(log_lambda, cost_now, c: AgentConfig):
