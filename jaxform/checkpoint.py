@@ -89,7 +89,7 @@ def learner_shapes(sections):
 
 
 def restore_learner(path: str, sections, fill=None):
-    """Only the learner (networks, optimisers, temperature, multiplier) of the full checkpoint at `path`,
+    """Only the learner (networks, optimisers, temperature) of the full checkpoint at `path`,
     saved by a run with `sections`. At 3 seeds the replay buffers alone are ~4 GB, and restoring the
     whole state for its learner ran a 24 GB machine out of memory. A leaf the checkpoint lacks (saved
     before that leaf existed) comes from `fill` (a learner of the same structure), else zeros."""

@@ -64,7 +64,7 @@ def init_state(key, sections) -> TrainState:
     obs, env_state = jax.vmap(env.reset, (0, None))(jax.random.split(k_e, tc.envs), p)
     n, d = p.n_robots, env.obs_dim(p)
     example = {"obs": jnp.zeros((n, d)), "action": jnp.zeros((n, 2)), "reward": jnp.zeros((n,)),
-               "next_obs": jnp.zeros((n, d)), "done": jnp.zeros(()), "cost": jnp.zeros((n,))}
+               "next_obs": jnp.zeros((n, d)), "done": jnp.zeros(())}
     episodes = Episodes(*(jnp.zeros((tc.envs,)) for _ in range(6)))  # distinct buffers (donation)
     return TrainState(learner, rb.init(example, tc.buffer_size), env_state, obs,
                       jnp.zeros((tc.envs, n, fp.horizon, 2)), episodes, k_run,
@@ -90,15 +90,14 @@ def make_iteration(sections):
             jax.random.split(k_step, tc.envs), ts.env_state, a_safe, p, a_rl)
         done = term | trunc
         # 4. store the RL action; the filtered one is the next observation's previous action
-        cost = info["formation_error_robot"]  # (E, N) metres: agent.formation_limit's constraint
         buf = rb.add(ts.buffer, {"obs": ts.obs, "action": a_rl, "reward": reward, "next_obs": info["final_obs"],
-                                 "done": term.astype(jnp.float32), "cost": cost})
+                                 "done": term.astype(jnp.float32)})
         # 5. G gradient updates, once the buffer has warmed up
         ready = buf.size >= jnp.maximum(tc.warmup, ac.batch_size)
 
         def one_update(learner, k):
             k_s, k_u = jax.random.split(k)
-            new, m = algo.update(learner, rb.sample(buf, k_s, ac.batch_size), k_u, ac, (lo, hi), jnp.mean(cost))
+            new, m = algo.update(learner, rb.sample(buf, k_s, ac.batch_size), k_u, ac, (lo, hi))
             return jax.tree.map(lambda a, b: jnp.where(ready, a, b), new, learner), m
 
         learner, losses = jax.lax.scan(one_update, ts.learner, jax.random.split(k_upd, tc.updates_per_iteration))
@@ -142,8 +141,7 @@ def make_segment(sections, on_progress=None):
 # --- host side: run directory, metrics, checkpoints ------------------------------------------
 
 COLUMNS = ("iteration", "env_steps", "episodes", "return", "goals_per_episode", "formation_error", "collisions",
-           "interventions", "deviation_penalty", "critic_loss", "actor_loss", "alpha", "wall_s", "filter_overflow",
-           "formation_lambda")
+           "interventions", "deviation_penalty", "critic_loss", "actor_loss", "alpha", "wall_s", "filter_overflow")
 
 
 def _wall_so_far(run_dir: str, iteration: int) -> float:
@@ -175,7 +173,7 @@ def write_metrics(run_dir, metrics, tc: TrainConfig, start_iter: int, wall: floa
                 w.writerow([it, it * tc.envs, int(ep), per("return"), per("goals"), per("formation_error"),
                             int(m["collisions"][sl, s].sum()), per("interventions"), per("deviation_penalty"),
                             loss("critic_loss"), loss("actor_loss"), loss("alpha"), round(wall, 2),
-                            loss("filter_overflow"), loss("formation_lambda")])
+                            loss("filter_overflow")])
 
 
 def init_seeds(sections) -> TrainState:

@@ -54,8 +54,4 @@ def check_agent(c: AgentConfig) -> AgentConfig:
     req(0 < c.tau <= 1, "tau", "must be in (0, 1]")
     req(c.lr > 0, "lr", "must be positive")
     req(c.batch_size >= 1, "batch_size", "must be at least 1")
-    req(c.formation_limit >= 0, "formation_limit", "must be non-negative (0: no formation constraint)")
-    req(c.formation_limit == 0 or c.algorithm == "masac", "formation_limit", "the constraint is masac's")
-    req(0 < c.init_lambda <= c.lambda_max, "init_lambda", "must be in (0, agent.lambda_max]")
-    req(c.lambda_lr > 0, "lambda_lr", "must be positive")
     return c

@@ -102,39 +102,3 @@ def test_critic_learns_terminal_rewards():
     for i in range(400):
         learner, m = upd(learner, jax.random.PRNGKey(i))
     assert float(m["critic_loss"]) < 0.02 * float(m0["critic_loss"])
-
-
-def test_formation_multiplier_by_hand():
-    """agent.formation_limit: the critics learn (r - lambda cost) / (1 + lambda); log lambda moves by lambda_lr x (fresh cost
-    - limit), within its bounds; with the limit at 0 (the paper) nothing changes."""
-    c = masac.AgentConfig(formation_limit=0.3, init_lambda=2.0, lambda_lr=0.1, lambda_max=10.0)
-    learner = masac.init(jax.random.PRNGKey(0), c, 3, 52)
-    assert float(jnp.exp(learner.log_lambda)) == pytest.approx(2.0)
-    b = {"reward": jnp.ones((4, 3)), "cost": jnp.full((4, 3), 0.5)}
-    b = {"reward": jnp.ones((4, 3)), "cost": jnp.full((4, 3), 0.25), "done": jnp.array([0.0, 0.0, 1.0, 0.0])}
-    # (1 - 2 x 0.25) / (1 + 2) = 1/6; a terminated row also pays gamma / (1 - gamma) = 99 x the cost:
-    # (1 - 2 x 0.25 x 100) / 3 = -49 / 3
-    got = np.asarray(masac.constrained_reward(learner, b, c))
-    np.testing.assert_allclose(got[[0, 1, 3]], 1.0 / 6.0, rtol=1e-5)
-    np.testing.assert_allclose(got[2], -49.0 / 3.0, rtol=1e-5)
-    up = masac.lambda_step(learner.log_lambda, jnp.float32(0.8), c)  # 0.5 m over the limit
-    assert float(up - learner.log_lambda) == pytest.approx(0.1 * 0.5, rel=1e-5)
-    down = masac.lambda_step(learner.log_lambda, jnp.float32(0.1), c)
-    assert float(down - learner.log_lambda) == pytest.approx(-0.1 * 0.2, rel=1e-5)
-    assert float(jnp.exp(masac.lambda_step(jnp.log(9.99), jnp.float32(100.0), c))) == pytest.approx(10.0)
-    off = masac.AgentConfig()
-    np.testing.assert_array_equal(np.asarray(masac.constrained_reward(learner, b, off)), 1.0)
-    assert masac.lambda_step(learner.log_lambda, jnp.float32(5.0), off) is learner.log_lambda
-
-
-def test_formation_multiplier_rises_in_an_update_while_the_formation_is_loose():
-    """One masac.update with the constraint on: lambda rises by exp(lambda_lr x violation), and the critic
-    loss changes with it (the penalised targets); off, the multiplier stays at its start."""
-    c = masac.AgentConfig(batch_size=16, actor_hidden=(32, 32), critic_hidden=16, critic_mlp=(32, 32),
-                          formation_limit=0.2, lambda_lr=0.5)
-    learner = masac.init(jax.random.PRNGKey(0), c, 3, 52)
-    b = {**batch(), "cost": jnp.full((16, 3), 1.0)}
-    new, m = masac.update(learner, b, jax.random.PRNGKey(1), c, BOUNDS, jnp.float32(1.0))
-    assert float(m["formation_lambda"]) == pytest.approx(c.init_lambda * float(jnp.exp(0.5 * 0.8)), rel=1e-5)
-    _, m_off = masac.update(learner, b, jax.random.PRNGKey(1), c.replace(formation_limit=0.0), BOUNDS, jnp.float32(1.0))
-    assert float(m_off["formation_lambda"]) == pytest.approx(c.init_lambda) and float(m_off["critic_loss"]) != float(m["critic_loss"])

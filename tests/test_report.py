@@ -215,7 +215,7 @@ def test_seeds_training_on_fake_metrics(tmp_path):
     fe = [3.0, 2.0, 1.5, 0.8, 0.4]
     for s, collisions in enumerate([(5, 3, 2, 1, 0), (9, 1, 0, 2, 0)]):
         rows = [",".join(train.COLUMNS)]
-        rows += [",".join(str(v) for v in (1000 * (i + 1), 64000 * (i + 1), 10, -5, 1, fe[i], c, 0, 0, 1, 1, 0.2, i, 0, 1.0))
+        rows += [",".join(str(v) for v in (1000 * (i + 1), 64000 * (i + 1), 10, -5, 1, fe[i], c, 0, 0, 1, 1, 0.2, i, 0))
                  for i, c in enumerate(collisions)]
         (run / f"metrics_seed{s}.csv").write_text("\n".join(rows) + "\n")
     (run / "config.yaml").write_text("env: {}\n")
@@ -246,14 +246,14 @@ def test_seeds_rate_on_fake_metrics(tmp_path):
     run.mkdir()
     sections = config.load_dict({"train": {"seeds": 3, "envs": 64, "iterations": 10000, "segment": 1000}})
     (run / "config.yaml").write_text(yaml.safe_dump(config.to_dict(sections)))
-    rows = [",".join(train.COLUMNS)] + [",".join(str(v) for v in (it, 64 * it, 10, 0, 1, 1, 0, 0, 0, 1, 1, 0.2, wall, 0, 1.0))
+    rows = [",".join(train.COLUMNS)] + [",".join(str(v) for v in (it, 64 * it, 10, 0, 1, 1, 0, 0, 0, 1, 1, 0.2, wall, 0))
                                         for it, wall in ((1000, 100.0), (2000, 150.0), (3000, 200.0))]
     (run / "metrics_seed0.csv").write_text("\n".join(rows) + "\n")
     rec = json.load(open(seeds.main(["rate", str(run), "--name", str(tmp_path / "tr")])))["records"][0]
     assert rec["iterations_per_s"] == pytest.approx(20.0)  # 2000 iterations in 100 s
     assert rec["env_steps_per_s"] == pytest.approx(20.0 * 64 * 3) and rec["first_row_s"] == 100.0
     # Rows of one segment share its end time: the clock starts at the first segment's last row.
-    seg = [",".join(train.COLUMNS)] + [",".join(str(v) for v in (it, 64 * it, 10, 0, 1, 1, 0, 0, 0, 1, 1, 0.2, wall, 0, 1.0))
+    seg = [",".join(train.COLUMNS)] + [",".join(str(v) for v in (it, 64 * it, 10, 0, 1, 1, 0, 0, 0, 1, 1, 0.2, wall, 0))
                                        for it, wall in ((1000, 100.0), (2000, 100.0), (3000, 150.0), (4000, 150.0))]
     (run / "metrics_seed0.csv").write_text("\n".join(seg) + "\n")
     rec = json.load(open(seeds.main(["rate", str(run), "--name", str(tmp_path / "tr")])))["records"][0]

@@ -182,8 +182,6 @@ def test_bad_train_config_fails_before_compiling(tmp_path, monkeypatch, capsys):
         config.load_dict({"train": {"iterations": 10, "segment": 3}})
     with pytest.raises(config.ConfigError, match="agent.critic"):
         config.load_dict({"agent": {"critic": "transformer"}})
-    with pytest.raises(config.ConfigError, match="agent.formation_limit: the constraint is masac's"):
-        config.load_dict({"agent": {"algorithm": "maddpg", "critic": "central", "formation_limit": 0.3}})
     with pytest.raises(config.ConfigError, match="train.envz: unknown key"):
         config.load_dict({"train": {"envz": 3}})
     assert train.main(["--config", str(tmp_path / "missing.yaml")]) == 2
@@ -304,28 +302,9 @@ def test_gated_filter_compiles_in_training_and_logs_its_overflow():
     assert np.all(np.isfinite(np.asarray(ts.warm)))
 
 
-@pytest.mark.slow
-def test_training_stores_the_formation_cost_and_moves_its_multiplier():
-    """agent.formation_limit in the compiled iteration: each transition's per-robot formation error goes
-    into the buffer (the env's own, by robot), and lambda rises while the robots' formation is looser
-    than the limit (random actions from random starts: ~1-2 m against a limit of 0.05 m)."""
-    s = config.load_dict({"env": {"max_steps": 30}, "filter": {"mode": "off"},
-                          "agent": {"batch_size": 8, "actor_hidden": [32, 32], "critic_hidden": 16, "critic_mlp": [32, 32],
-                                    "formation_limit": 0.05, "lambda_lr": 0.01},
-                          "train": {"envs": 4, "iterations": 4, "segment": 4, "warmup": 8, "buffer_size": 64}})
-    ts = train.init_seeds(s)
-    ts, m = jax.jit(jax.vmap(train.make_iteration(s)))(ts, None)
-    cost = np.asarray(ts.buffer.data["cost"][0, :4])  # (E, N): the first iteration's transitions
-    assert cost.shape == (4, 3) and np.all(cost > 0.05)
-    lam0 = float(np.exp(ts.learner.log_lambda[0]))
-    for _ in range(3):
-        ts, m = jax.jit(jax.vmap(train.make_iteration(s)))(ts, None)
-    assert float(np.exp(ts.learner.log_lambda[0])) > lam0 and float(m["formation_lambda"][0]) > lam0
-
-
 def test_restore_learner_fills_a_leaf_the_checkpoint_lacks(tmp_path):
-    """A checkpoint saved before a learner leaf existed (here the formation multiplier): init_from and
-    policy loading read every leaf it has, and take the missing one from `fill` (zeros without)."""
+    """A checkpoint saved before a learner leaf existed (here the temperature, removed by hand): init_from
+    and policy loading read every leaf it has, and take the missing one from `fill` (zeros without)."""
     import orbax.checkpoint as ocp
 
     from jaxform import checkpoint
@@ -333,12 +312,12 @@ def test_restore_learner_fills_a_leaf_the_checkpoint_lacks(tmp_path):
     s = tiny_sections()
     ts = train.init_seeds(s)
     flat = checkpoint._flat(ts)
-    del flat[".learner.log_lambda"]
+    del flat[".learner.log_alpha"]
     with ocp.StandardCheckpointer() as ck:
         ck.save(str(tmp_path / "old"), flat)
-    fill = ts.learner.replace(log_lambda=ts.learner.log_lambda + 1.5)
+    fill = ts.learner.replace(log_alpha=ts.learner.log_alpha + 1.5)
     got = checkpoint.restore_learner(str(tmp_path / "old"), s, fill=fill)
-    np.testing.assert_allclose(np.asarray(got.log_lambda), np.asarray(fill.log_lambda))
+    np.testing.assert_allclose(np.asarray(got.log_alpha), np.asarray(fill.log_alpha))
     for a, b in zip(jax.tree.leaves(got.actor), jax.tree.leaves(ts.learner.actor)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    assert float(checkpoint.restore_learner(str(tmp_path / "old"), s).log_lambda[0]) == 0.0
+    assert float(checkpoint.restore_learner(str(tmp_path / "old"), s).log_alpha[0]) == 0.0

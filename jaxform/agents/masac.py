@@ -1,7 +1,7 @@
 """Multi-agent SAC with attention critics (paper IV): losses and one gradient update.
 
-Top-down: the learner state, its init, the four losses (critics, actor, temperature, formation
-multiplier), then the update that applies them. CTDE: critics take every robot's observation and action; the actor
+Top-down: the learner state, its init, the three losses (critics, actor, temperature), then the
+update that applies them. CTDE: critics take every robot's observation and action; the actor
 takes one robot's observation. Per-robot rewards; a robot's Q bootstraps through its own critic.
 """
 
@@ -32,15 +32,6 @@ class AgentConfig:
     init_alpha: float = 0.2
     target_entropy: float = -2.0  # per robot: minus the action dimension
     explore_std: float = 0.1  # MADDPG: Gaussian exploration noise, as a fraction of the control range
-    # Formation as a constraint (beyond the paper; 0 = off): keep each robot's mean |d_ij - d_ref| at most
-    # this many metres. The critics learn (r - lambda * cost) / (1 + lambda), lambda learned by dual ascent
-    # like the temperature, on the fresh transitions' cost (docs/training.md). Normalised by 1 + lambda so
-    # the critic's targets keep their scale as lambda grows: unnormalised, lambda reached 100 within 10k
-    # updates and the training collapsed (docs/notes.md).
-    formation_limit: float = 0.0
-    init_lambda: float = 0.1  # the multiplier's start, in reward units (after env.reward_scale) per metre
-    lambda_lr: float = 5e-4  # step of log lambda per update, per metre of violation
-    lambda_max: float = 100.0
 
 
 @struct.dataclass
@@ -49,7 +40,6 @@ class Learner:
     critic: Any
     critic_target: Any
     log_alpha: jax.Array
-    log_lambda: jax.Array  # the formation multiplier (used when agent.formation_limit > 0)
     actor_opt: Any
     critic_opt: Any
     alpha_opt: Any
@@ -73,8 +63,7 @@ def init(key, c: AgentConfig, n_robots: int, obs_dim: int) -> Learner:
     log_alpha = jnp.log(jnp.asarray(c.init_alpha, jnp.float32))  # strong dtype: a weak one retraces
     opt = optimiser(c)
     target = jax.tree.map(jnp.copy, pc)  # its own buffers: the training state is donated
-    log_lambda = jnp.log(jnp.asarray(c.init_lambda, jnp.float32))
-    return Learner(pa, pc, target, log_alpha, log_lambda, opt.init(pa), opt.init(pc), opt.init(log_alpha))
+    return Learner(pa, pc, target, log_alpha, opt.init(pa), opt.init(pc), opt.init(log_alpha))
 
 
 def critic_loss(pc, learner: Learner, batch, key, c: AgentConfig, bounds):
@@ -85,7 +74,7 @@ def critic_loss(pc, learner: Learner, batch, key, c: AgentConfig, bounds):
     a2, logp2 = jax.vmap(lambda o, k: sample_action(actor.apply(learner.actor, o), k, *bounds))(batch["next_obs"], keys)
     q_next = critic.apply(learner.critic_target, batch["next_obs"], a2)  # (2, B, N)
     v_next = jnp.min(q_next, 0) - alpha * logp2
-    y = constrained_reward(learner, batch, c) + c.gamma * (1.0 - batch["done"][:, None]) * v_next  # (B, N)
+    y = batch["reward"] + c.gamma * (1.0 - batch["done"][:, None]) * v_next  # (B, N)
     q = critic.apply(pc, batch["obs"], batch["action"])
     return jnp.mean((q - jax.lax.stop_gradient(y)[None]) ** 2), {"q": jnp.mean(q)}
 
@@ -104,38 +93,15 @@ def alpha_loss(log_alpha, entropy, c: AgentConfig):
     return log_alpha * (entropy - c.target_entropy)
 
 
-def constrained_reward(learner: Learner, batch, c: AgentConfig) -> jax.Array:
-    """(B, N) the reward the critics learn: the env's, or with the constraint on (r - lambda cost) / (1 +
-    lambda), cost being each robot's formation error (batch["cost"], metres). A terminated transition is
-    also charged the cost it would have kept paying, gamma cost / (1 - gamma): otherwise ending the
-    episode (a collision, a stuck robot) escapes the cost, and as lambda grew the robots learned to crash
-    (docs/notes.md)."""
-    if c.formation_limit <= 0:
-        return batch["reward"]
-    lam = jax.lax.stop_gradient(jnp.exp(learner.log_lambda))
-    cost = batch["cost"] * (1.0 + batch["done"][:, None] * c.gamma / (1.0 - c.gamma))  # (B, N)
-    return (batch["reward"] - lam * cost) / (1.0 + lam)
-
-
-def lambda_step(log_lambda, cost_now, c: AgentConfig):
-    """Dual ascent on the formation constraint E[cost] <= formation_limit: log lambda rises while the fresh
-    transitions' mean cost is above the limit and falls below it, within [log 1e-3, log lambda_max]."""
-    if c.formation_limit <= 0 or cost_now is None:
-        return log_lambda
-    new = log_lambda + c.lambda_lr * (jax.lax.stop_gradient(cost_now) - c.formation_limit)
-    return jnp.clip(new, jnp.log(1e-3), jnp.log(c.lambda_max)).astype(log_lambda.dtype)
-
-
 def explore(learner: Learner, obs, key, c: AgentConfig, bounds):
     """Behaviour actions (E, N, 2) for collecting data: samples of the stochastic actor."""
     actor, _ = networks(c)
     return sample_action(actor.apply(learner.actor, obs), key, *bounds)[0]
 
 
-def update(learner: Learner, batch, key, c: AgentConfig, bounds, cost_now=None):
-    """One SAC update of critics, actor, temperature, targets and the formation multiplier. batch: obs
-    (B, N, D), action (B, N, 2), reward (B, N), next_obs (B, N, D), done (B,), cost (B, N). cost_now ():
-    the mean formation cost of the iteration's fresh transitions (the multiplier's signal)."""
+def update(learner: Learner, batch, key, c: AgentConfig, bounds):
+    """One SAC update of critics, actor, temperature and targets. batch: obs (B, N, D), action (B, N, 2),
+    reward (B, N), next_obs (B, N, D), done (B,)."""
     k_c, k_a = jax.random.split(key)
     opt = optimiser(c)
     (lc, aux_c), gc = jax.value_and_grad(critic_loss, has_aux=True)(learner.critic, learner, batch, k_c, c, bounds)
@@ -148,6 +114,5 @@ def update(learner: Learner, batch, key, c: AgentConfig, bounds, cost_now=None):
     upd, alpha_opt = opt.update(gal, learner.alpha_opt, learner.log_alpha)
     target = optax.incremental_update(learner.critic, learner.critic_target, c.tau)
     learner = learner.replace(log_alpha=optax.apply_updates(learner.log_alpha, upd), alpha_opt=alpha_opt,
-                              critic_target=target, log_lambda=lambda_step(learner.log_lambda, cost_now, c))
-    return learner, {"critic_loss": lc, "actor_loss": la, "alpha": jnp.exp(learner.log_alpha),
-                     "formation_lambda": jnp.exp(learner.log_lambda), **aux_c, **aux_a}
+                              critic_target=target)
+    return learner, {"critic_loss": lc, "actor_loss": la, "alpha": jnp.exp(learner.log_alpha), **aux_c, **aux_a}

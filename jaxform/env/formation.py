@@ -195,7 +195,6 @@ def _transition(u: Draws, state: EnvState, action: jax.Array, params: EnvParams,
     info = {k: terms[k] for k in REWARD_TERMS}
     info.update({
         "formation_error": jnp.mean(dev),  # mean |d_ij - d_ref| over each robot's two neighbours
-        "formation_error_robot": jnp.mean(dev, -1),  # (N,) each robot's own: the constraint's cost (masac)
         "clearance_wall": clear["wall"], "clearance_obstacle": clear["obstacle"],
         "clearance_robot": clear["robot"],
         "min_clearance": jnp.minimum(jnp.minimum(clear["wall"], clear["obstacle"]), clear["robot"]),
