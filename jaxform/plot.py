@@ -31,8 +31,7 @@ def read_seeds(run_dir: str):
     for f in files:
         with open(f) as fh:
             rows = list(csv.DictReader(fh))
-        # a column a row lacks (a run logged before the column existed) reads NaN
-        tables.append({k: np.array([float(r[k]) if r.get(k) not in (None, "") else np.nan for r in rows]) for k in rows[0]})
+        tables.append({k: np.array([float(r[k]) for r in rows]) for k in rows[0]})
     n = min(len(t["iteration"]) for t in tables)
     return {k: np.stack([t[k][:n] for t in tables]) for k in tables[0]}
 

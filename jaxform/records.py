@@ -25,7 +25,7 @@ from typing import Optional
 import numpy as np
 
 from .protocols import PROTOCOLS
-from .results import overrides_tag, seed_tag
+from . import results
 
 FILTERS = ("paper", "certified", "off")
 
@@ -42,13 +42,7 @@ def agent_dir(root: str, agent: str) -> Optional[str]:
 def read_eval(run: str, protocol: str, filt: str, agent_seed: int = 0, overrides=()) -> Optional[dict]:
     """`run/eval/<protocol>_<filt>[_seed<agent_seed>][_<override>...].json` as written by `jaxform.evaluate`,
     with its path; None if absent."""
-    path = os.path.join(run, "eval", f"{protocol}_{filt}{seed_tag(agent_seed)}{overrides_tag(overrides)}.json")
-    if not os.path.exists(path):
-        return None
-    with open(path) as f:
-        res = json.load(f)
-    res["path"] = path
-    return res
+    return results.read(results.eval_stem(run, protocol, filt, None, agent_seed, overrides))
 
 
 def load_eval(root: str, agent: str, protocol: str, filt: str) -> Optional[dict]:
@@ -87,6 +81,18 @@ def _mean_sd(xs):
     return float(np.mean(xs)), float(np.std(xs))
 
 
+def rows_by_case(evals: list) -> list:
+    """[(case, [the row of each seed's evaluation])] in the first evaluation's case order; ValueError if the
+    seeds' evaluations do not have the same cases."""
+    out = []
+    for i, row in enumerate(evals[0]["rows"]):
+        rows = [e["rows"][i] for e in evals if i < len(e["rows"]) and e["rows"][i]["case"] == row["case"]]
+        if len(rows) < len(evals) or any(len(e["rows"]) != len(evals[0]["rows"]) for e in evals):
+            raise ValueError("the seeds' evaluations have different cases")
+        out.append((row["case"], rows))
+    return out
+
+
 def train_wall_s(root: str, agent: str):
     """Seconds of training over the agent's stages (None for controllers and agents not trained)."""
     walls = [t["wall_s"] for stage in ("stage1", "stage2")
@@ -102,15 +108,16 @@ def agent_records(root: str, agent: str) -> list:
             evals = load_evals(root, agent, protocol, filt)
             if not evals:
                 continue
-            for i, row in enumerate(evals[0]["rows"]):
-                rows = [e["rows"][i] for e in evals if i < len(e["rows"]) and e["rows"][i]["case"] == row["case"]]
-                if len(rows) < len(evals):
-                    raise ValueError(f"{agent}: the seeds' {protocol}_{filt} evaluations have different cases")
+            try:
+                per_case = rows_by_case(evals)
+            except ValueError as e:
+                raise ValueError(f"{agent}, {protocol}_{filt}: {e}") from None
+            for case, rows in per_case:
                 key = "goals_reached" if protocol == "spath" else "success"
                 success, success_sd = _mean_sd(r[key] for r in rows)
                 form, form_sd = _mean_sd(r["formation_error_m"] for r in rows)
                 final = _mean_sd(r.get("final_formation_error_m", float("nan")) for r in rows)[0]
-                out.append({"agent": agent, "filter": filt, "protocol": protocol, "case": row["case"],
+                out.append({"agent": agent, "filter": filt, "protocol": protocol, "case": case,
                             "seeds": len(rows), "success": success, "success_sd": success_sd,
                             "collision": _mean_sd(r["collision"] for r in rows)[0],
                             "timeout": _mean_sd(r["timeout"] for r in rows)[0],

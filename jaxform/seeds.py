@@ -25,7 +25,7 @@ import yaml
 from .checkpoint import load_sections
 from .config import eval_tags
 from .env import EnvParams
-from .records import read_eval, training_summary
+from .records import read_eval, rows_by_case, training_summary
 from .report import cpu_name, sims_cells
 
 KEYS = ("success", "collision", "timeout")
@@ -142,13 +142,14 @@ def cases(run: str, protocol: str, filt: str, seeds: list, overrides=()) -> dict
         raise SystemExit(f"{run}: no {protocol} evaluation (filter {filt}, overrides {list(overrides)}) for seed(s) "
                          f"{missing}; run `python -m jaxform.evaluate {run} --protocol {protocol} --filter {filt} "
                          f"--agent-seed S` first")
+    try:
+        per_case = rows_by_case(evals)
+    except ValueError as e:
+        raise SystemExit(f"{run}, {protocol}: {e}") from None
     cases = {}
-    for i, row in enumerate(evals[0]["rows"]):
-        rows = [e["rows"][i] for e in evals]
-        if any(r["case"] != row["case"] for r in rows):
-            raise SystemExit(f"{run}: the seeds' {protocol} evaluations have different cases")
+    for case, rows in per_case:
         per_seed = {k: [float(r[k]) for r in rows] for k in KEYS}
-        cases[row["case"]] = {**per_seed, **{f"{k}_mean_sd": (float(np.mean(v)), float(np.std(v))) for k, v in per_seed.items()}}
+        cases[case] = {**per_seed, **{f"{k}_mean_sd": (float(np.mean(v)), float(np.std(v))) for k, v in per_seed.items()}}
     return {"run": run, "protocol": protocol, "filter": filt, "agent_seeds": seeds, "overrides": list(overrides),
             "cases": cases}
 

@@ -301,3 +301,16 @@ def test_reproduction_json_records_by_hand(tmp_path):
     out = tmp_path / "page.md"
     assert report.main(["--root", str(root), "--out", str(out), "--json", str(tmp_path / "r2.json")]) == 0
     assert json.load(open(tmp_path / "r2.json"))["records"] == recs
+
+
+def test_rows_by_case_refuses_seeds_with_other_cases():
+    """records.rows_by_case (used by the JSON records and `jaxform.seeds cases`): each case's rows over
+    the seeds, in order; seeds whose evaluations have other or fewer cases are an error, not a mean."""
+    from jaxform import records
+
+    a = {"rows": [{"case": "x", "success": 0.1}, {"case": "y", "success": 0.2}]}
+    b = {"rows": [{"case": "x", "success": 0.3}, {"case": "y", "success": 0.4}]}
+    assert [(c, [r["success"] for r in rows]) for c, rows in records.rows_by_case([a, b])] == [("x", [0.1, 0.3]), ("y", [0.2, 0.4])]
+    for bad in ({"rows": [{"case": "y"}, {"case": "x"}]}, {"rows": [{"case": "x"}]}):
+        with pytest.raises(ValueError, match="different cases"):
+            records.rows_by_case([a, bad])
