@@ -6,16 +6,17 @@
 # Each step has its own time limit, so one slow step costs only itself. Writes to $OUT the log and
 # benchmarks/results/gpu_*.json (each with the machine, the GPU, the jax version and the command):
 # environment steps/s at scale, env + filter robot-steps/s, learner updates/s, and the rate of the
-# paper's stage-1 training with 3 seeds vmapped (what the 3-seed full budget would take there).
+# paper's stage-1 training with 3 seeds vmapped (what the 3-seed full budget would take there), and the
+# trainer's throughput over 1..all of the node's devices (benchmarks/scaling.py).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 export PYTHONPATH=$PWD PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/gpu_checks}
 mkdir -p "$OUT"
 if [ "${QUICK:-0}" = 1 ]; then  # tiny sizes: every step runs, the figures mean nothing
-  ENV_B=64; FILT="fast:10"; FILT_B=64; LEARN_B="128"; IT=400; SEG=100; T=(150 150 200 300)
+  ENV_B=64; FILT="fast:10"; FILT_B=64; LEARN_B="128"; IT=400; SEG=100; T=(150 150 200 300 300)
 else  # each script writes its figures only at its end: few compiles per step, so each ends in time
-  ENV_B=65536; FILT="fast:10 gated:6"; FILT_B=16384; LEARN_B="128 1024"; IT=6000; SEG=1000; T=(100 150 90 170)
+  ENV_B=65536; FILT="fast:10 gated:6"; FILT_B=16384; LEARN_B="128 1024"; IT=6000; SEG=1000; T=(80 120 90 170 60)
 fi
 step() { local limit=$1; shift; echo "== $(date +%T) [$limit s] $*"; timeout "$limit" "$@" || echo "== exit $? (timeout: 124)"; }
 {
@@ -30,6 +31,8 @@ step() { local limit=$1; shift; echo "== $(date +%T) [$limit s] $*"; timeout "$l
     --set train.name=stage1_seeds3 --set train.seeds=3 --set train.iterations=$IT --set train.segment=$SEG \
     --set train.eval_episodes=100
   python -m jaxform.seeds rate /tmp/gpu_runs/stage1_seeds3 --name gpu_train_rate
+  NDEV=$(python -c "import jax; print(jax.device_count())")
+  step "${T[4]}" python benchmarks/scaling.py --devices $(seq -s ' ' 1 "$NDEV") --repeats 2 --name gpu_scaling
 } 2>&1 | tee "$OUT/gpu_checks.log"
 cp benchmarks/results/gpu_*.json "$OUT/" 2>/dev/null
 ls -l "$OUT"

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import config as cfg_mod
-from . import env
+from . import env, parallel
 from .agents import algorithm
 
 
@@ -52,11 +52,11 @@ def save(run_dir: str, ts, keep: int = 0):
     only the latest `keep` full checkpoints stay (each holds the replay buffer)."""
     import orbax.checkpoint as ocp
 
-    it = str(int(np.asarray(ts.iteration)[0]))
+    it = str(int(parallel.host(ts.iteration)[0]))
     with ocp.StandardCheckpointer() as ck:
         ck.save(os.path.join(checkpoint_dir(run_dir), it), _flat(ts), force=True)
         ck.save(os.path.join(policy_dir(run_dir), it), ts.learner.actor, force=True)
-    if keep > 0:
+    if keep > 0 and parallel.is_main():
         d = checkpoint_dir(run_dir)
         for old in sorted((int(x) for x in os.listdir(d) if x.isdigit()))[:-keep]:
             shutil.rmtree(os.path.join(d, str(old)))
@@ -105,7 +105,7 @@ def restore_learner(path: str, sections, fill=None):
     paths, treedef = jax.tree_util.tree_flatten_with_path(like)
     keys = [".learner" + jax.tree_util.keystr(k) for k, _ in paths]
     fills = jax.tree.leaves(fill) if fill is not None else [jnp.zeros(v.shape, v.dtype) for _, v in paths]
-    return jax.tree_util.tree_unflatten(treedef, [jnp.asarray(saved[k]) if k in saved else f
+    return jax.tree_util.tree_unflatten(treedef, [np.asarray(saved[k]) if k in saved else f
                                                   for k, f in zip(keys, fills)])
 
 

@@ -27,7 +27,7 @@ from flax import struct
 from . import buffer as rb
 from . import checkpoint as ck
 from . import config as cfg_mod
-from . import env, episodes, results
+from . import env, episodes, parallel, results
 from .agents import algorithm
 from .policy import actor_fn
 from .safety.shield import filter_actions
@@ -71,8 +71,9 @@ def init_state(key, sections) -> TrainState:
                       jnp.zeros((), jnp.int32))
 
 
-def make_iteration(sections):
-    """One training iteration for one seed: (TrainState) -> (TrainState, metrics)."""
+def make_iteration(sections, mesh=None):
+    """One training iteration for one seed: (TrainState) -> (TrainState, metrics). With a mesh, each
+    update's minibatch is split over its env axis (inside vmap(spmd_axis_name="seed"))."""
     p, fp, ac, tc = (sections[k] for k in ("env", "filter", "agent", "train"))
     lo, hi = env.action_bounds(p)
     algo = algorithm(ac)
@@ -97,7 +98,7 @@ def make_iteration(sections):
 
         def one_update(learner, k):
             k_s, k_u = jax.random.split(k)
-            new, m = algo.update(learner, rb.sample(buf, k_s, ac.batch_size), k_u, ac, (lo, hi))
+            new, m = algo.update(learner, parallel.shard_batch(rb.sample(buf, k_s, ac.batch_size), mesh), k_u, ac, (lo, hi))
             return jax.tree.map(lambda a, b: jnp.where(ready, a, b), new, learner), m
 
         learner, losses = jax.lax.scan(one_update, ts.learner, jax.random.split(k_upd, tc.updates_per_iteration))
@@ -121,10 +122,11 @@ def make_iteration(sections):
     return iteration
 
 
-def make_segment(sections, on_progress=None):
-    """`segment` iterations for every seed in one compiled call (donating the state)."""
+def make_segment(sections, mesh=None, shardings=None, on_progress=None):
+    """`segment` iterations for every seed in one compiled call (donating the state); with a mesh, one
+    SPMD program over its devices, the state laid out by `shardings` and the metrics replicated."""
     tc = sections["train"]
-    it = jax.vmap(make_iteration(sections))
+    it = jax.vmap(make_iteration(sections, mesh), spmd_axis_name="seed" if mesh is not None else None)
 
     def body(ts, _):
         ts, m = it(ts, None)
@@ -135,7 +137,10 @@ def make_segment(sections, on_progress=None):
     def segment(ts):
         return jax.lax.scan(body, ts, None, length=tc.segment)
 
-    return jax.jit(segment, donate_argnums=0)
+    if mesh is None:
+        return jax.jit(segment, donate_argnums=0)
+    return jax.jit(segment, donate_argnums=0, in_shardings=(shardings,),
+                   out_shardings=(shardings, parallel.replicated(mesh)))
 
 
 # --- host side: run directory, metrics, checkpoints ------------------------------------------
@@ -176,21 +181,32 @@ def write_metrics(run_dir, metrics, tc: TrainConfig, start_iter: int, wall: floa
                             loss("filter_overflow")])
 
 
-def init_seeds(sections) -> TrainState:
+def init_seeds(sections, shardings=None) -> TrainState:
     tc = sections["train"]
     keys = jax.random.split(jax.random.PRNGKey(tc.seed), tc.seeds)
     # Compiled: op by op, the resets' rejection sampling and the networks' inits took 22 s for
-    # configs/smoke.yaml on a 2-core CPU, against 5 s compiled.
-    return jax.jit(jax.vmap(lambda k: init_state(k, sections)))(keys)
+    # configs/smoke.yaml on a 2-core CPU, against 5 s compiled. Each process builds its own shards.
+    return jax.jit(jax.vmap(lambda k: init_state(k, sections)), out_shardings=shardings)(keys)
+
+
+def state_layout(sections):
+    """(mesh, TrainState shardings) for this run's devices, checked against the config."""
+    mesh = parallel.make_mesh(sections["train"], sections["agent"].batch_size)
+    shapes = jax.eval_shape(lambda: init_seeds(sections))
+    return mesh, parallel.state_shardings(shapes, mesh)
 
 
 def train(sections, run_dir: str, resume: bool = False, progress: bool = True, log_every: int = 0) -> TrainState:
-    """Run (or continue) a training run in run_dir; returns the final state."""
+    """Run (or continue) a training run in run_dir on every device of every process (parallel.py);
+    returns the final state. Process 0 writes the config and the metrics; all write checkpoint shards."""
     tc = sections["train"]
-    os.makedirs(run_dir, exist_ok=True)
-    with open(os.path.join(run_dir, "config.yaml"), "w") as f:
-        yaml.safe_dump(cfg_mod.to_dict(sections), f, sort_keys=False)
-    ts = init_seeds(sections)
+    mesh, shardings = state_layout(sections)  # before anything compiles: a bad mesh is a config error
+    main = parallel.is_main()
+    if main:
+        os.makedirs(run_dir, exist_ok=True)
+        with open(os.path.join(run_dir, "config.yaml"), "w") as f:
+            yaml.safe_dump(cfg_mod.to_dict(sections), f, sort_keys=False)
+    ts = init_seeds(sections, shardings)
     if tc.init_from:
         src = ck.latest_checkpoint(tc.init_from)
         if src is None:
@@ -199,18 +215,20 @@ def train(sections, run_dir: str, resume: bool = False, progress: bool = True, l
         # agents are taken: stage 2 starts from stage 1's agents (paper V).
         ts = ts.replace(learner=ck.restore_learner(src, ck.load_sections(tc.init_from), fill=ts.learner))
     prior_wall = 0.0
+    iteration = lambda: int(parallel.host(ts.iteration)[0])  # noqa: E731
     if resume:
         src = ck.latest_checkpoint(run_dir)
         if src is not None:
             ts = ck.restore(src, ts)
-            prior_wall = _wall_so_far(run_dir, int(np.asarray(ts.iteration)[0]))
-    # Restored arrays are committed to their device, fresh ones are not, and the two lower to different
-    # programs: commit both, so that a resumed run builds the fresh run's program (and the persistent
-    # compilation cache serves it).
-    ts = jax.device_put(ts, jax.devices()[0])
+            prior_wall = _wall_so_far(run_dir, iteration())
+            if progress and main:
+                print(f"resuming {run_dir} from iteration {iteration()} of {tc.iterations}", flush=True)
+    # Restored arrays and fresh ones are laid out alike, so that a resumed run builds the fresh run's
+    # program (and the persistent compilation cache serves it).
+    ts = jax.device_put(ts, shardings)
     # wall_s in metrics counts training time across resumes (the time-to-result figures read it).
     t0 = time.perf_counter() - prior_wall
-    last = {"t": t0, "it": int(np.asarray(ts.iteration)[0]), "episodes": 0.0, "goals": 0.0}
+    last = {"t": t0, "it": iteration(), "episodes": 0.0, "goals": 0.0}
 
     def on_progress(it, episodes, goals):
         # Called every iteration; goals per finished episode are summed since the last print.
@@ -227,24 +245,32 @@ def train(sections, run_dir: str, resume: bool = False, progress: bool = True, l
                   end="", flush=True)
 
     # Without the progress bar the compiled segment makes no host call (and the persistent compilation
-    # cache can keep it: XLA programs with host callbacks are never written to it).
-    segment = make_segment(sections, on_progress if progress else None)
+    # cache can keep it: XLA programs with host callbacks are never written to it). With several
+    # processes every one must run the same program: process 0 prints once per segment instead.
+    multi = jax.process_count() > 1
+    segment = make_segment(sections, mesh, shardings, on_progress if progress and not multi else None)
     log_every = log_every or max(tc.segment // 5, 1)
-    while int(np.asarray(ts.iteration)[0]) < tc.iterations:
-        start = int(np.asarray(ts.iteration)[0])
+    while (start := iteration()) < tc.iterations:
         ts, metrics = segment(ts)
-        write_metrics(run_dir, metrics, tc, start, time.perf_counter() - t0, log_every)
+        if main:
+            write_metrics(run_dir, metrics, tc, start, time.perf_counter() - t0, log_every)
+            if progress and multi:
+                print(f"{start + tc.segment}/{tc.iterations} it  {time.perf_counter() - t0:.0f} s", flush=True)
         ck.save(run_dir, ts, tc.keep_checkpoints)
-    if progress:
+    if progress and main and not multi:
         print()
     return ts
 
 
-def end_of_training_check(ts: TrainState, sections, run_dir: str) -> dict:
+def end_of_training_check(ts: TrainState, sections, run_dir: str) -> dict | None:
     """Seed 0's actor, from the final state in memory, on `train.eval_episodes` single-goal trials under
-    the run's filter: written to RUN/eval/goal_<filter>.json as `python -m jaxform.evaluate RUN` writes it."""
+    the run's filter: written to RUN/eval/goal_<filter>.json as `python -m jaxform.evaluate RUN` writes it.
+    Run by process 0 on its first device (None elsewhere); every process must call it (the gather)."""
     tc, fp = sections["train"], sections["filter"]
-    act = actor_fn(jax.tree.map(lambda x: x[0], ts.learner.actor), sections)
+    actor = jax.tree.map(lambda x: parallel.host(x)[0], ts.learner.actor)
+    if not parallel.is_main():
+        return None
+    act = actor_fn(actor, sections)
     t0 = time.perf_counter()
     res = episodes.evaluate(act, "goal", sections["env"], fp, tc.eval_episodes, 0, tc.eval_steps)
     res.update(wall_s=round(time.perf_counter() - t0, 2), agent=run_dir, checkpoint=None, agent_seed=0,
@@ -258,6 +284,15 @@ def end_of_training_check(ts: TrainState, sections, run_dir: str) -> dict:
 DEFAULT_CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs", "smoke.yaml")
 
 
+def _run_stamp() -> str:
+    """The default run name's time, process 0's (every process must write to the same directory)."""
+    t = np.int64(time.time())
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+        t = multihost_utils.broadcast_one_to_all(t)
+    return time.strftime("%Y%m%d-%H%M%S", time.localtime(int(t)))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m jaxform.train", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -266,8 +301,13 @@ def main(argv=None) -> int:
     ap.add_argument("--overlay", action="append", default=[], metavar="FILE",
                     help="a config file of keys to lay over --config's, before --set")
     ap.add_argument("--resume", metavar="RUN", help="continue the run in this directory")
+    dist = ap.add_argument_group("several processes (jax.distributed; under SLURM, found from its variables)")
+    dist.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address (or JAXFORM_COORDINATOR)")
+    dist.add_argument("--num-processes", type=int, metavar="N", help="processes in the run (or JAXFORM_NUM_PROCESSES)")
+    dist.add_argument("--process-id", type=int, metavar="I", help="this process, 0 to N-1 (or JAXFORM_PROCESS_ID)")
     args = ap.parse_args(argv)
     try:
+        parallel.initialize(args.coordinator, args.num_processes, args.process_id)
         if args.resume:
             if args.set or args.overlay:
                 raise cfg_mod.ConfigError("--resume", f"a resumed run keeps its own config ({args.resume}/config.yaml); "
@@ -277,8 +317,9 @@ def main(argv=None) -> int:
         else:
             sections = cfg_mod.load(args.config, [o for path in args.overlay for o in cfg_mod.overlay(path)] + args.set)
             tc = sections["train"]
-            name = tc.name or f"{os.path.splitext(os.path.basename(args.config))[0]}-{time.strftime('%Y%m%d-%H%M%S')}"
+            name = tc.name or f"{os.path.splitext(os.path.basename(args.config))[0]}-{_run_stamp()}"
             run_dir = os.path.join(tc.out, name)
+        parallel.make_mesh(sections["train"], sections["agent"].batch_size)  # the device counts, before compiling
     except (cfg_mod.ConfigError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -286,6 +327,8 @@ def main(argv=None) -> int:
     ts = train(sections, run_dir, resume=bool(args.resume))
     wall = time.perf_counter() - t0
     res = end_of_training_check(ts, sections, run_dir)
+    if res is None:  # not process 0
+        return 0
     row = res["rows"][0]
     of = f" of seed 0 (of {sections['train'].seeds}; the others: `python -m jaxform.evaluate RUN --agent-seed S`)" \
         if sections["train"].seeds > 1 else ""

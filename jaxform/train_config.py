@@ -6,6 +6,7 @@ from flax import struct
 
 from .agents.masac import AgentConfig
 from .env.params import ParamsError
+from .parallel import parse_mesh
 
 
 @struct.dataclass
@@ -24,6 +25,8 @@ class TrainConfig:
     eval_episodes: int = struct.field(pytree_node=False, default=200)  # single-goal trials at the end
     eval_steps: int = struct.field(pytree_node=False, default=500)
     keep_checkpoints: int = struct.field(pytree_node=False, default=2)  # full states kept (0: all)
+    # devices on the (seed, env) mesh: "auto" (all of them, seeds split as far as they divide) or "SxE"
+    mesh: str = struct.field(pytree_node=False, default="auto")
 
 
 def check_train(c: TrainConfig) -> TrainConfig:
@@ -37,6 +40,7 @@ def check_train(c: TrainConfig) -> TrainConfig:
     req(c.updates_per_iteration >= 0, "updates_per_iteration", "must be non-negative")
     req(c.warmup >= 0, "warmup", "must be non-negative")
     req(c.keep_checkpoints >= 0, "keep_checkpoints", "must be non-negative (0 keeps all)")
+    parse_mesh(c.mesh)  # the syntax here; the device counts once the devices are known (parallel.make_mesh)
     req(c.buffer_size >= c.envs, "buffer_size", "must hold at least one iteration of transitions")
     return c
 

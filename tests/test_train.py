@@ -32,8 +32,8 @@ def runs(tmp_path_factory):
     traces = []
     real_iteration, real_save = train.make_iteration, train.ck.save
 
-    def counting(sections):
-        it = real_iteration(sections)
+    def counting(*args):
+        it = real_iteration(*args)
 
         def wrapped(ts, x):
             traces.append(1)
