@@ -93,6 +93,16 @@ def _figure():
     return plt.subplots(figsize=(5, 5), dpi=80)
 
 
+def rgb_array(state: EnvState, p: EnvParams, **kw) -> np.ndarray:
+    """One (unbatched) state as an (H, W, 3) uint8 frame (PettingZoo's render_mode="rgb_array")."""
+    fig, ax = _figure()
+    draw_state(ax, state, p, **kw)
+    fig.canvas.draw()
+    frame = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    plt.close(fig)
+    return frame
+
+
 def save_png(path: str, state: EnvState, p: EnvParams, **kw) -> str:
     fig, ax = _figure()
     draw_state(ax, state, p, **kw)

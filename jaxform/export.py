@@ -1,0 +1,62 @@
+"""`python -m jaxform.export RUN --out DIR`: a trained actor for a robot without JAX (docs/deploy.md).
+
+Writes DIR/actor.npz (the actor MLP's kernels and biases, the action box), DIR/params.json (what the
+observation needs: rays, lidar range, the neighbour rule) and DIR/policy.py (jaxform/deploy.py: numpy
+only, `Policy(DIR).observe(...)` and `.act(obs)`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+
+import numpy as np
+
+
+def export(run_dir: str, out: str, seed: int = 0, checkpoint: int | None = None) -> list[str]:
+    from . import checkpoint as ck
+    from .env import action_bounds
+
+    params, sections = ck.load_actor(run_dir, seed, checkpoint)
+    p = sections["env"]
+    mlp = params["params"]["MLP_0"]
+    layers = sorted(mlp, key=lambda k: int(k.split("_")[1]))  # Dense_0, Dense_1, ...
+    lo, hi = action_bounds(p)
+    arrays = {f"{kind}_{i}": np.asarray(mlp[name][kind], np.float32)
+              for i, name in enumerate(layers) for kind in ("kernel", "bias")}
+    os.makedirs(out, exist_ok=True)
+    paths = [os.path.join(out, n) for n in ("actor.npz", "params.json", "policy.py")]
+    np.savez(paths[0], action_low=np.asarray(lo, np.float32), action_high=np.asarray(hi, np.float32), **arrays)
+    with open(paths[1], "w") as f:
+        json.dump({"n_rays": p.n_rays, "lidar_min": p.lidar_min, "lidar_max": p.lidar_max,
+                   "neighbour_skip": p.neighbour_skip, "obs_dim": p.n_rays + 12, "dt": p.dt,
+                   "run": os.path.abspath(run_dir), "seed": seed, "checkpoint": checkpoint}, f, indent=1)
+    shutil.copyfile(os.path.join(os.path.dirname(os.path.abspath(__file__)), "deploy.py"), paths[2])
+    return paths
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m jaxform.export", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("run", help="a run directory (python -m jaxform.train wrote it)")
+    ap.add_argument("--out", required=True, help="the directory to write (created if missing)")
+    ap.add_argument("--seed", type=int, default=0, help="which trained seed (default 0)")
+    ap.add_argument("--checkpoint", type=int, default=None,
+                    help="the actors saved at this iteration (default: the latest full checkpoint)")
+    args = ap.parse_args(argv)
+    from .config import ConfigError
+
+    try:
+        paths = export(args.run, args.out, args.seed, args.checkpoint)
+    except (ConfigError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print("exported: " + ", ".join(paths))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
