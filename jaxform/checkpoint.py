@@ -33,6 +33,8 @@ def policy_dir(run_dir: str) -> str:
 
 def load_sections(run_dir: str):
     """The sections a run was trained with (RUN/config.yaml), checked like any config."""
+    if not os.path.isdir(run_dir):
+        raise FileNotFoundError(f"{run_dir}: no such run directory")
     path = os.path.join(run_dir, "config.yaml")
     if not os.path.exists(path):
         raise FileNotFoundError(f"{run_dir} is not a run directory (no config.yaml)")
@@ -76,9 +78,18 @@ def restore(path: str, like):
 
     abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _flat(like))
     with ocp.StandardCheckpointer() as ck:
-        saved = ck.restore(path, abstract)
+        try:
+            saved = ck.restore(path, abstract)
+        except (ValueError, KeyError, TypeError) as e:
+            raise _mismatch(path, e) from None
     paths, treedef = jax.tree_util.tree_flatten_with_path(like)
     return jax.tree_util.tree_unflatten(treedef, [saved.get(jax.tree_util.keystr(k), v) for k, v in paths])
+
+
+def _mismatch(path: str, e: Exception) -> Exception:
+    """A checkpoint whose arrays do not fit the config it is restored with: one line, the first of orbax's."""
+    first = (str(e).strip().splitlines() or [type(e).__name__])[0][:160]
+    return cfg_mod.ConfigError("checkpoint", f"{path} was saved with another config than the one given ({first})")
 
 
 def learner_shapes(sections):
@@ -98,10 +109,16 @@ def restore_learner(path: str, sections, fill=None):
     like = learner_shapes(sections)
     abstract = {".learner" + k: v for k, v in _flat(like).items()}  # _flat's keys, as saved
     with ocp.PyTreeCheckpointer() as ck:
-        saved = ck.restore(path, args=ocp.args.PyTreeRestore(
-            item=abstract, restore_args=ocp.checkpoint_utils.construct_restore_args(abstract), partial_restore=True))
+        try:
+            saved = ck.restore(path, args=ocp.args.PyTreeRestore(
+                item=abstract, restore_args=ocp.checkpoint_utils.construct_restore_args(abstract), partial_restore=True))
+        except (ValueError, KeyError, TypeError) as e:
+            raise _mismatch(path, e) from None
     # a key the checkpoint lacks comes back as its abstract shape (orbax's partial restore), or not at all
     saved = {k: v for k, v in saved.items() if not isinstance(v, jax.ShapeDtypeStruct)}
+    for k, v in saved.items():  # a partial restore takes the arrays as saved: their shapes are checked here
+        if np.shape(v) != abstract[k].shape:
+            raise _mismatch(path, ValueError(f"{k}: saved {np.shape(v)}, the config needs {abstract[k].shape}"))
     paths, treedef = jax.tree_util.tree_flatten_with_path(like)
     keys = [".learner" + jax.tree_util.keystr(k) for k, _ in paths]
     fills = jax.tree.leaves(fill) if fill is not None else [jnp.zeros(v.shape, v.dtype) for _, v in paths]
@@ -129,5 +146,8 @@ def load_actor(run_dir: str, seed: int = 0, checkpoint: int | None = None):
         if not os.path.isdir(path):
             raise FileNotFoundError(f"no policy saved at iteration {checkpoint} in {run_dir}")
         with ocp.StandardCheckpointer() as ck:
-            actors = ck.restore(path, learner_shapes(sections).actor)
+            try:
+                actors = ck.restore(path, learner_shapes(sections).actor)
+            except (ValueError, KeyError, TypeError) as e:
+                raise _mismatch(path, e) from None
     return jax.tree.map(lambda x: x[seed], actors), sections

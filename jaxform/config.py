@@ -7,6 +7,7 @@ use the same checks. Errors name the key and the reason.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import os
@@ -123,8 +124,10 @@ def _read(path: str) -> Dict[str, Any]:
     with open(path) as f:
         try:
             raw = yaml_load(f) or {}
-        except yaml.YAMLError as e:
-            raise ConfigError(path, f"not valid YAML: {e}") from None
+        except yaml.YAMLError as e:  # one line: the problem and where
+            mark = getattr(e, "problem_mark", None)
+            where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+            raise ConfigError(path, f"not valid YAML{where}: {getattr(e, 'problem', None) or e}") from None
     if not isinstance(raw, dict):
         raise ConfigError(path, "a config file must be a mapping of sections")
     return raw
@@ -162,3 +165,15 @@ def to_dict(sections: Dict[str, Any]) -> Dict[str, Any]:
         return list(v) if isinstance(v, tuple) else v
     return {name: {f.name: plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
             for name, obj in sections.items()}
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """The CLIs' parser: a bad flag ends in one line, `error: ...`, and exit status 2 (argparse's own
+    prints its usage first). `--help` still prints the usage and every option."""
+
+    def __init__(self, **kw):
+        kw.setdefault("formatter_class", argparse.RawDescriptionHelpFormatter)
+        super().__init__(**kw)
+
+    def error(self, message):
+        self.exit(2, f"error: {message}\n")

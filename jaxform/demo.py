@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
@@ -15,13 +14,17 @@ from .rollout import heuristic_policy, rollout
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m jaxform.demo", description=__doc__)
-    ap.add_argument("--config", default="configs/env_stage2.yaml")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    ap.add_argument("--steps", type=int, default=300)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default="runs/demo")
+    ap = config.ArgumentParser(prog="python -m jaxform.demo", description=__doc__)
+    ap.add_argument("--config", default="configs/env_stage2.yaml", help="the env section (default %(default)s)")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="override one config key (repeatable; default: none)")
+    ap.add_argument("--steps", type=int, default=300, help="episode length (default %(default)s)")
+    ap.add_argument("--seed", type=int, default=0, help="the episode's random seed (default %(default)s)")
+    ap.add_argument("--out", default="runs/demo", help="directory of the GIF and PNG (default %(default)s)")
     args = ap.parse_args(argv)
+    if args.steps < 1:
+        print(f"error: --steps: must be at least 1, got {args.steps}", file=sys.stderr)
+        return 2
     try:
         cfg = config.load(args.config, args.set)
     except (config.ConfigError, OSError) as e:

@@ -97,9 +97,13 @@ def evaluate_run(run: str, protocol: str = "goal", episodes: Optional[int] = Non
     fp = sections["filter"]
     if filter_mode:
         fp = fp.replace(mode=filter_mode)
-    steps = steps or sections["train"].eval_steps
+    default_steps = sections["train"].eval_steps
+    steps = steps or default_steps
     # A run's results with overrides must not replace its plain ones; a controller's --set is its config.
-    tagged = () if run in CONTROLLERS else cfg_mod.eval_tags(overlays, given)
+    # Nor may a shorter evaluation replace the paper's count: other counts and step limits are named too.
+    tagged = [] if run in CONTROLLERS else cfg_mod.eval_tags(overlays, given)
+    tagged += results.budget_tags(episodes, cases(protocol, sections["env"], None, steps)[0].episodes,
+                                  steps, default_steps)
     stem = results.eval_stem(out, protocol, fp.mode, checkpoint, agent_seed, tagged)
     old = results.read(stem) if skip_existing and write else None
     if old is not None and (old.get("seed"), old.get("steps")) == (seed, steps):
@@ -120,33 +124,37 @@ def evaluate_run(run: str, protocol: str = "goal", episodes: Optional[int] = Non
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m jaxform.evaluate", description=__doc__,
+    ap = cfg_mod.ArgumentParser(prog="python -m jaxform.evaluate", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("run", help="a run directory, or one of: " + ", ".join(CONTROLLERS))
-    ap.add_argument("--protocol", default="goal", choices=PROTOCOLS)
-    ap.add_argument("--episodes", type=int, default=None, help="per case (default: the paper's count)")
-    ap.add_argument("--seed", type=int, default=0, help="the evaluation's random seed (its episodes)")
+    ap.add_argument("--protocol", default="goal", choices=PROTOCOLS, help="default goal")
+    ap.add_argument("--episodes", type=int, default=None, help="per case (default: the paper's count; another adds _episodesN to the output names)")
+    ap.add_argument("--seed", type=int, default=0, help="the evaluation's random seed (its episodes; default 0)")
     ap.add_argument("--agent-seed", type=int, default=0, metavar="S",
-                    help="which of the run's trained seeds (train.seeds) to evaluate; S > 0 adds _seedS to the "
-                         "output names")
-    ap.add_argument("--steps", type=int, default=None, help="step limit of single-goal episodes")
-    ap.add_argument("--filter", choices=["paper", "certified", "off"], default=None)
+                    help="which of the run's trained seeds (train.seeds) to evaluate (default 0); S > 0 adds _seedS "
+                         "to the output names")
+    ap.add_argument("--steps", type=int, default=None, help="step limit of single-goal episodes (default: the run's train.eval_steps; "
+                                                                  "another adds _stepsS to the output names)")
+    ap.add_argument("--filter", choices=["paper", "certified", "off"], default=None,
+                    help="the safety filter at evaluation (default: the run's filter.mode)")
     ap.add_argument("--config", default=None, help="for dmpc/heuristic: the env and filter sections")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="the config of dmpc/heuristic; for a run, an override of its env, filter or train "
-                         "section, appended to the output file names")
+                         "section, appended to the output file names (default: none)")
     ap.add_argument("--overlay", action="append", default=[], metavar="FILE",
                     help="a config file of keys to lay over the run's (or --config's), before --set; its name is "
-                         "appended to the output file names")
-    ap.add_argument("--render", type=int, default=0, metavar="K", help="GIFs of the first K episodes of each case")
+                         "appended to the output file names (default: none)")
+    ap.add_argument("--render", type=int, default=0, metavar="K", help="GIFs of the first K episodes of each case (default 0)")
     ap.add_argument("--checkpoint", type=int, default=None, metavar="ITER", help="a run's checkpoint (default: latest)")
     ap.add_argument("--skip-existing", action="store_true",
                     help="print this evaluation's JSON instead of running it when it exists with the same --seed "
                          "and --steps (benchmarks/reproduce.sh resumes so)")
     args = ap.parse_args(argv)
-    if args.episodes is not None and args.episodes < 1:
-        print("error: --episodes: must be at least 1", file=sys.stderr)
-        return 2
+    for flag, value, least in (("--episodes", args.episodes, 1), ("--steps", args.steps, 1), ("--render", args.render, 0),
+                               ("--agent-seed", args.agent_seed, 0), ("--checkpoint", args.checkpoint, 0)):
+        if value is not None and value < least:
+            print(f"error: {flag}: must be at least {least}, got {value}", file=sys.stderr)
+            return 2
     try:
         res = evaluate_run(args.run, args.protocol, args.episodes, args.seed, args.filter, args.steps, args.config,
                            args.set, args.render, checkpoint=args.checkpoint, agent_seed=args.agent_seed,

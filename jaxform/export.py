@@ -15,6 +15,8 @@ import sys
 
 import numpy as np
 
+from .config import ArgumentParser
+
 
 def export(run_dir: str, out: str, seed: int = 0, checkpoint: int | None = None) -> list[str]:
     from . import checkpoint as ck
@@ -39,7 +41,7 @@ def export(run_dir: str, out: str, seed: int = 0, checkpoint: int | None = None)
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m jaxform.export", description=__doc__,
+    ap = ArgumentParser(prog="python -m jaxform.export", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("run", help="a run directory (python -m jaxform.train wrote it)")
     ap.add_argument("--out", required=True, help="the directory to write (created if missing)")

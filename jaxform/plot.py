@@ -6,7 +6,6 @@ environment steps (the paper's figures filter and mpc_rews); writes RUN/curves.p
 
 from __future__ import annotations
 
-import argparse
 import csv
 import glob
 import os
@@ -17,6 +16,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from .config import ArgumentParser  # noqa: E402
 
 PANELS = (("formation_error", "average formation error (m)"), ("goals_per_episode", "goals per episode"),
           ("collisions", "collisions"), ("deviation_penalty", "filter-deviation penalty"))
@@ -65,7 +65,7 @@ def plot(run_dirs, out: str, window: int = 5) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m jaxform.plot", description=__doc__)
+    ap = ArgumentParser(prog="python -m jaxform.plot", description=__doc__)
     ap.add_argument("runs", nargs="+")
     ap.add_argument("--out", default=None, help="PNG path (default RUN/curves.png)")
     args = ap.parse_args(argv)

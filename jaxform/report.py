@@ -23,6 +23,7 @@ from typing import Optional
 import numpy as np
 
 from . import records
+from .config import ArgumentParser
 from .records import agent_dir, load_eval, load_evals, training_summary
 
 # Table sims rows: (label, agent, filter at evaluation). Agents trained without the filter are
@@ -305,12 +306,14 @@ def report(root: str, out: str) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m jaxform.report", description=__doc__,
+    ap = ArgumentParser(prog="python -m jaxform.report", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--root", default="runs/repro")
-    ap.add_argument("--out", default="docs/reproduction.md")
+    ap.add_argument("--root", default="runs/repro",
+                    help="the runs of benchmarks/reproduce.sh, one directory per agent and stage (default %(default)s)")
+    ap.add_argument("--out", default="docs/reproduction.md",
+                    help="the page to write; its hand-written part is kept (default %(default)s)")
     ap.add_argument("--json", default="benchmarks/results/reproduction.json",
-                    help="the same numbers as records, one per table row (jaxform/records.py)")
+                    help="the same numbers as records, one per table row (jaxform/records.py; default %(default)s)")
     args = ap.parse_args(argv)
     if not os.path.isdir(args.root):
         print(f"error: --root: no directory {args.root}", file=sys.stderr)

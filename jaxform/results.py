@@ -29,6 +29,13 @@ def overrides_tag(overrides) -> str:
     return "".join("_" + re.sub(r"[^A-Za-z0-9._=-]", "-", o) for o in overrides)
 
 
+def budget_tags(episodes, default_episodes: int, steps: int, default_steps: int) -> list:
+    """`episodesN` / `stepsS` when an evaluation's count or step limit is not the default, so that a
+    2-episode check never replaces a 1,000-episode result."""
+    return ([f"episodes{episodes}"] if episodes is not None and episodes != default_episodes else []) + \
+        ([f"steps{steps}"] if steps != default_steps else [])
+
+
 def eval_stem(run_dir: str, protocol: str, filter_mode: str, checkpoint: Optional[int] = None, agent_seed: int = 0,
               tags=()) -> str:
     """RUN/eval/<stem>, without the extension."""

@@ -23,7 +23,7 @@ import numpy as np
 import yaml
 
 from .checkpoint import load_sections
-from .config import eval_tags
+from .config import ArgumentParser, eval_tags
 from .env import EnvParams
 from .records import read_eval, rows_by_case, training_summary
 from .report import cpu_name, sims_cells
@@ -175,7 +175,7 @@ def rate(run: str) -> dict:
 
 
 def main(argv=None) -> str:
-    ap = argparse.ArgumentParser(prog="python -m jaxform.seeds", description=__doc__,
+    ap = ArgumentParser(prog="python -m jaxform.seeds", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("what", choices=("training", "sims", "cases", "rate"))
     ap.add_argument("runs", nargs="+")

@@ -27,7 +27,7 @@ from flax import struct
 from . import buffer as rb
 from . import checkpoint as ck
 from . import config as cfg_mod
-from . import env, episodes, parallel, results
+from . import env, episodes, parallel, protocols, results
 from .agents import algorithm
 from .policy import actor_fn
 from .safety.shield import filter_actions
@@ -275,7 +275,10 @@ def end_of_training_check(ts: TrainState, sections, run_dir: str) -> dict | None
     res = episodes.evaluate(act, "goal", sections["env"], fp, tc.eval_episodes, 0, tc.eval_steps)
     res.update(wall_s=round(time.perf_counter() - t0, 2), agent=run_dir, checkpoint=None, agent_seed=0,
                overlays=[], overrides=[])
-    res["paths"] = results.write(results.eval_stem(run_dir, "goal", fp.mode), res)
+    default_n = protocols.cases("goal", sections["env"])[0].episodes
+    stem = results.eval_stem(run_dir, "goal", fp.mode, tags=results.budget_tags(tc.eval_episodes, default_n,
+                                                                                  tc.eval_steps, tc.eval_steps))
+    res["paths"] = results.write(stem, res)
     return res
 
 
@@ -294,13 +297,14 @@ def _run_stamp() -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m jaxform.train", description=__doc__,
+    ap = cfg_mod.ArgumentParser(prog="python -m jaxform.train", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default=DEFAULT_CONFIG, help="YAML config (default: the repository's configs/smoke.yaml)")
-    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="override one key of the config, after --overlay (repeatable; default: none)")
     ap.add_argument("--overlay", action="append", default=[], metavar="FILE",
-                    help="a config file of keys to lay over --config's, before --set")
-    ap.add_argument("--resume", metavar="RUN", help="continue the run in this directory")
+                    help="a config file of keys to lay over --config's, before --set (repeatable; default: none)")
+    ap.add_argument("--resume", metavar="RUN", help="continue the run in this directory from its latest checkpoint, with its own config.yaml")
     dist = ap.add_argument_group("several processes (jax.distributed; under SLURM, found from its variables)")
     dist.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address (or JAXFORM_COORDINATOR)")
     dist.add_argument("--num-processes", type=int, metavar="N", help="processes in the run (or JAXFORM_NUM_PROCESSES)")
@@ -324,7 +328,17 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
-    ts = train(sections, run_dir, resume=bool(args.resume))
+    try:
+        ts = train(sections, run_dir, resume=bool(args.resume))
+    except cfg_mod.ConfigError as e:  # found once the run starts: a checkpoint or a mesh that does not fit
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:  # Ctrl-C: nothing after the last checkpoint is kept, and --resume goes on from it
+        last = ck.latest_checkpoint(run_dir)
+        at = f"the last checkpoint is iteration {os.path.basename(last)}" if last else "no checkpoint was written yet"
+        print(f"\ninterrupted: {at} of {sections['train'].iterations}; resume with: "
+              f"python -m jaxform.train --resume {run_dir}", file=sys.stderr)
+        return 130
     wall = time.perf_counter() - t0
     res = end_of_training_check(ts, sections, run_dir)
     if res is None:  # not process 0

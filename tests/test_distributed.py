@@ -133,4 +133,4 @@ def test_two_processes_train_checkpoint_and_resume(tmp_path):
     rows = _metrics(run / "metrics_seed0.csv")
     assert [r["iteration"] for r in rows] == [4.0 * i for i in range(1, 11)]  # one header, no repeats
     assert sorted(os.listdir(run / "checkpoints")) == ["20", "40"]
-    assert os.path.exists(run / "eval" / "goal_paper.json")
+    assert os.path.exists(run / "eval" / "goal_paper_episodes4.json")

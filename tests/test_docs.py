@@ -9,7 +9,7 @@ import pytest
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PAGES = ["README.md"] + sorted(os.path.join("docs", f) for f in os.listdir(os.path.join(ROOT, "docs")) if f.endswith(".md"))
 BLOCK = re.compile(r"^```python\n(.*?)^```", re.S | re.M)
-SLOW = {"docs/training.md"}  # trains a tiny run: end to end, in .ci/run
+SLOW = {"docs/training.md", "docs/deploy.md"}  # each trains a tiny run: end to end, in .ci/run
 
 
 def blocks(page: str) -> list:

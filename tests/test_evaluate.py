@@ -188,23 +188,33 @@ def test_cli_writes_json_and_markdown(tmp_path, capsys):
     code = evaluate.main(["heuristic", "--protocol", "goal_obstacles", "--episodes", "3", "--steps", "10",
                           "--filter", "off", "--set", f"train.out={tmp_path}", "--set", "env.n_robots=4"])
     assert code == 0
-    res = json.loads((tmp_path / "heuristic" / "eval" / "goal_obstacles_off.json").read_text())
+    # 3 episodes and 10 steps are not the protocol's defaults: the files say so (a short check never
+    # replaces a full result)
+    stem = tmp_path / "heuristic" / "eval" / "goal_obstacles_off_episodes3_steps10"
+    res = json.loads(stem.with_suffix(".json").read_text())
     assert [(r["n_robots"], r["episodes"]) for r in res["rows"]] == [(4, 3)]
     assert res["rows"][0]["timeout"] == 1.0  # 10 steps are too few to reach anything
-    md = (tmp_path / "heuristic" / "eval" / "goal_obstacles_off.md").read_text()
+    md = stem.with_suffix(".md").read_text()
     assert md.count("\n") == 3 and "with obstacles" in md
     assert "nan" not in md and md.splitlines()[2].split(" | ")[4] == "-"  # no goal reached: no time
     # --skip-existing: a finished evaluation (its JSON) with the same seed and steps is read back, not rerun
-    path = tmp_path / "heuristic" / "eval" / "goal_obstacles_off.json"
+    path = stem.with_suffix(".json")
     path.write_text(json.dumps({**res, "wall_s": 123.0}))
     args = ["heuristic", "--protocol", "goal_obstacles", "--episodes", "3", "--filter", "off", "--set", f"train.out={tmp_path}",
             "--set", "env.n_robots=4", "--skip-existing"]
     capsys.readouterr()
     assert evaluate.main(args + ["--steps", "10"]) == 0
     assert "skipped" in capsys.readouterr().out and json.loads(path.read_text())["wall_s"] == 123.0
-    assert evaluate.main(args + ["--steps", "11"]) == 0  # other steps: evaluated again, and written
-    assert json.loads(path.read_text())["steps"] == 11 and json.loads(path.read_text())["wall_s"] != 123.0
-    assert evaluate.main(["heuristic", "--episodes", "0"]) == 2
+    assert evaluate.main(args + ["--steps", "11"]) == 0  # other steps: evaluated again, into their own file
+    other = json.loads(path.with_name("goal_obstacles_off_episodes3_steps11.json").read_text())
+    assert other["steps"] == 11 and json.loads(path.read_text())["wall_s"] == 123.0
+    capsys.readouterr()
+    for bad, msg in [(["--episodes", "0"], "--episodes: must be at least 1, got 0"),
+                     (["--steps", "0"], "--steps: must be at least 1, got 0"),
+                     (["--render", "-1"], "--render: must be at least 0, got -1"),
+                     (["--agent-seed", "-1"], "--agent-seed: must be at least 0, got -1")]:
+        assert evaluate.main(["heuristic", *bad, "--set", f"train.out={tmp_path}"]) == 2
+        assert capsys.readouterr().err.strip() == f"error: {msg}"
     assert evaluate.main(["heuristic", "--set", "env.n_robots=2"]) == 2
     assert "n_robots" in capsys.readouterr().err
 
@@ -219,10 +229,10 @@ def test_render_names_its_gifs_after_the_evaluation_and_replays_whole_episodes(t
     d = tmp_path / "heuristic" / "eval"
     gifs = sorted(p.name for p in d.glob("*.gif"))
     label = protocols.cases("goal", P, 2)[0].label.replace(" ", "_")
-    assert gifs == [f"goal_off_{label}_0.gif"]
+    assert gifs == [f"goal_off_episodes2_steps10_{label}_0.gif"]
     # The heuristic needs more than 10 steps, so the episode times out at step 10. The state after it is the
     # auto-reset one, so states 0..9 are shown: every second one, 0, 2, 4, 6, 8, and the last, 9.
-    assert json.loads((d / "goal_off.json").read_text())["rows"][0]["timeout"] == 1.0
+    assert json.loads((d / "goal_off_episodes2_steps10.json").read_text())["rows"][0]["timeout"] == 1.0
     with Image.open(d / gifs[0]) as im:
         assert im.n_frames == 6
 

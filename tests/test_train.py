@@ -73,13 +73,13 @@ def test_resume_equals_uninterrupted(runs):
     rows = open(root / "b" / "metrics_seed0.csv").read().strip().splitlines()
     assert rows[0].startswith("iteration,") and len(rows) > 2
     # Training wall-clock carries over the resume (it used to restart from 0): the last row is the
-    # first part's time plus (most of) the resumed call's.
+    # first part's time plus the part of the resumed call after its restore.
     col = rows[0].split(",").index("wall_s")
     its = [float(r.split(",")[0]) for r in rows[1:]]
     walls = [float(r.split(",")[col]) for r in rows[1:]]
     first = walls[its.index(2.0)]
     assert its == sorted(its) and walls == sorted(walls)
-    assert walls[-1] >= first + 0.5 * resume_s
+    assert first < walls[-1] <= first + resume_s
 
 
 @pytest.mark.xdist_group("runs")
@@ -124,7 +124,7 @@ def test_policy_load_and_goal_evaluation(runs):
     # jaxform.evaluate RUN` writes it, with the same rows as that evaluation of the saved checkpoint.
     sections = checkpoint.load_sections(run)
     res = train.end_of_training_check(runs[1], sections, run)
-    assert res["paths"][0] == str(root / "a" / "eval" / "goal_paper.json")
+    assert res["paths"][0] == str(root / "a" / "eval" / "goal_paper_episodes4.json")  # not the paper's 1,000
     row = json.load(open(res["paths"][0]))["rows"][0]
     assert row["success"] + row["collision"] + row["timeout"] == pytest.approx(1.0)
     assert 0.0 <= row["final_formation_error_m"] and row["episodes"] == 4
@@ -135,14 +135,14 @@ def test_policy_load_and_goal_evaluation(runs):
     _, sections, _ = evaluate.policy_and_sections(run, overrides=["filter.iterations=3", "env.n_robots=5"])
     assert sections["filter"].iterations == 3 and sections["env"].n_robots == 5
     out = evaluate.evaluate_run(run, "goal", 4, steps=5, overrides=["env.n_robots=4"])
-    assert out["rows"][0]["n_robots"] == 4 and out["paths"][0].endswith("goal_paper_env.n_robots=4.json")
+    assert out["rows"][0]["n_robots"] == 4 and out["paths"][0].endswith("goal_paper_env.n_robots=4_episodes4_steps5.json")
     with pytest.raises(config.ConfigError, match="agent.lr"):
         evaluate.policy_and_sections(run, overrides=["agent.lr=0.1"])
     # --overlay: a file of keys over the run's config, before --set; its name goes into the file names
     quick = root / "quick.yaml"
     quick.write_text("filter:\n  iterations: 3\nenv:\n  n_robots: 5\n")
     out = evaluate.evaluate_run(run, "goal", 4, steps=5, overrides=["env.n_robots=4"], overlays=[str(quick)])
-    assert out["rows"][0]["n_robots"] == 4 and out["paths"][0].endswith("goal_paper_quick_env.n_robots=4.json")
+    assert out["rows"][0]["n_robots"] == 4 and out["paths"][0].endswith("goal_paper_quick_env.n_robots=4_episodes4_steps5.json")
     assert out["overlays"] == [{"file": str(quick), "overrides": ["filter.iterations=3", "env.n_robots=5"]}]
     assert out["overrides"] == ["env.n_robots=4"]
     assert json.load(open(out["paths"][0]))["rows"][0]["n_robots"] == 4
@@ -165,9 +165,9 @@ def test_evaluate_each_trained_seed(runs, capsys):
     assert not np.allclose(np.asarray(acts[0]), np.asarray(acts[1]))
     args = [run, "--episodes", "4", "--steps", "5", "--filter", "off"]
     assert evaluate.main(args + ["--agent-seed", "1"]) == 0
-    one = json.load(open(os.path.join(run, "eval", "goal_off_seed1.json")))
+    one = json.load(open(os.path.join(run, "eval", "goal_off_seed1_episodes4_steps5.json")))
     assert one["agent_seed"] == 1 and one["rows"][0]["episodes"] == 4
-    assert not os.path.exists(os.path.join(run, "eval", "goal_off.json"))  # seed 0's name is left alone
+    assert not os.path.exists(os.path.join(run, "eval", "goal_off_episodes4_steps5.json"))  # seed 0's name is left alone
     capsys.readouterr()
     assert evaluate.main(args + ["--agent-seed", "2"]) == 2
     assert "agent_seed: " in (err := capsys.readouterr().err) and "2 trained seeds (0 to 1), got 2" in err
@@ -321,3 +321,27 @@ def test_restore_learner_fills_a_leaf_the_checkpoint_lacks(tmp_path):
     for a, b in zip(jax.tree.leaves(got.actor), jax.tree.leaves(ts.learner.actor)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert float(checkpoint.restore_learner(str(tmp_path / "old"), s).log_alpha[0]) == 0.0
+
+
+@pytest.mark.xdist_group("runs")
+def test_a_checkpoint_from_another_config_is_one_error_line(runs, tmp_path, capsys):
+    import shutil
+
+    import yaml
+
+    from jaxform import evaluate
+
+    run = tmp_path / "a"
+    shutil.copytree(runs[0] / "a", run)
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    cfg["agent"]["actor_hidden"] = [16, 16]  # not the networks the checkpoint holds
+    cfg["train"]["iterations"] = 6
+    (run / "config.yaml").write_text(yaml.safe_dump(cfg))
+    capsys.readouterr()
+    assert train.main(["--resume", str(run)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: checkpoint: ") and "saved with another config" in err and len(err.splitlines()) == 1
+    assert evaluate.main([str(run)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "saved with another config" in err and len(err.splitlines()) == 1
+    assert sorted(os.listdir(run / "checkpoints")) == ["4"]  # nothing lost
