@@ -10,6 +10,7 @@ import csv
 import glob
 import os
 import sys
+import warnings
 
 import matplotlib
 
@@ -52,7 +53,9 @@ def plot(run_dirs, out: str, window: int = 5) -> str:
         x = m["env_steps"][0] / 1e6
         for ax, (col, title) in zip(axes, PANELS):
             ys = np.stack([smooth(y, window) for y in m[col]])
-            mu, sd = np.nanmean(ys, 0), np.nanstd(ys, 0)
+            with warnings.catch_warnings():  # rows without a finished episode are NaN: gaps in the curve
+                warnings.simplefilter("ignore", RuntimeWarning)
+                mu, sd = np.nanmean(ys, 0), np.nanstd(ys, 0)
             ax.plot(x, mu, label=os.path.basename(os.path.normpath(run)))
             ax.fill_between(x, mu - sd, mu + sd, alpha=0.25)
             ax.set_title(title, fontsize=9)

@@ -351,6 +351,13 @@ def main(argv=None) -> int:
           f"final formation error {row['final_formation_error_m']:.2f} m")
     print(f"results: {os.path.abspath(run_dir)} (config.yaml, metrics_seed*.csv, checkpoints/, policies/, "
           f"eval/{os.path.basename(res['paths'][0])})")
+    if args.config == DEFAULT_CONFIG and not args.resume:  # the README's main job: show a trained agent too
+        from . import showcase
+
+        shown = showcase.show(run_dir)
+        print(f"this short run checks the pipeline and is not expected to learn the task; the committed agent "
+              f"{os.path.relpath(showcase.PRETRAINED)} (see its README.md) reaches {showcase.recorded()}")
+        print("shown: " + ", ".join(os.path.abspath(x) for x in shown))
     return 0
 
 if __name__ == "__main__":
