@@ -84,3 +84,20 @@ def test_export_reports_a_missing_run_in_one_line(tmp_path, capsys):
     assert export.main([str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and "nope" in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_the_committed_agent_loads_and_reaches_targets(tmp_path):
+    """pretrained/ (what the main job shows): its actor loads from its config alone, and under the
+    certified filter it reaches most single-goal targets (88.7% recorded over 300 trials)."""
+    from jaxform import evaluate, showcase
+
+    res = evaluate.evaluate_run(showcase.PRETRAINED, "goal", 40, filter_mode="certified",
+                                checkpoint=showcase.CHECKPOINT, write=False)
+    assert res["rows"][0]["success"] >= 0.6 and res["rows"][0]["collision"] == 0.0
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "metrics_seed0.csv").write_text(
+        "iteration,env_steps,goals_per_episode,formation_error,collisions,deviation_penalty\n"
+        "1,16,0.5,1.0,0,-1.0\n2,32,0.6,0.9,0,-0.8\n")
+    paths = showcase.show(str(tmp_path / "run"))
+    assert [os.path.basename(p) for p in paths] == ["curves.png", "pretrained_goal_no_obstacles_0.gif"]
