@@ -351,7 +351,8 @@ def main(argv=None) -> int:
           f"final formation error {row['final_formation_error_m']:.2f} m")
     print(f"results: {os.path.abspath(run_dir)} (config.yaml, metrics_seed*.csv, checkpoints/, policies/, "
           f"eval/{os.path.basename(res['paths'][0])})")
-    if args.config == DEFAULT_CONFIG and not args.resume:  # the README's main job: show a trained agent too
+    if (args.config == DEFAULT_CONFIG and not (args.resume or args.set or args.overlay)
+            and jax.process_count() == 1):  # exactly the README's main job: show a trained agent too
         from . import showcase
 
         shown = showcase.show(run_dir)
