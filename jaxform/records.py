@@ -41,8 +41,15 @@ def agent_dir(root: str, agent: str) -> Optional[str]:
 
 def read_eval(run: str, protocol: str, filt: str, agent_seed: int = 0, overrides=()) -> Optional[dict]:
     """`run/eval/<protocol>_<filt>[_seed<agent_seed>][_<override>...].json` as written by `jaxform.evaluate`,
-    with its path; None if absent."""
-    return results.read(results.eval_stem(run, protocol, filt, None, agent_seed, overrides))
+    with its path; None if absent. Without the protocol's full count, the evaluation of the most episodes
+    (`_episodesN`, `--episodes N`) stands in; one with another step limit (`_stepsS`) never does."""
+    stem = results.eval_stem(run, protocol, filt, None, agent_seed, overrides)
+    found = results.read(stem)
+    if found is None:
+        counts = [int(m[len(stem) + 9:-5]) for m in glob.glob(glob.escape(stem) + "_episodes*.json")
+                  if m[len(stem) + 9:-5].isdigit()]
+        found = results.read(f"{stem}_episodes{max(counts)}") if counts else None
+    return found
 
 
 def load_eval(root: str, agent: str, protocol: str, filt: str) -> Optional[dict]:

@@ -314,3 +314,17 @@ def test_rows_by_case_refuses_seeds_with_other_cases():
     for bad in ({"rows": [{"case": "y"}, {"case": "x"}]}, {"rows": [{"case": "x"}]}):
         with pytest.raises(ValueError, match="different cases"):
             records.rows_by_case([a, bad])
+
+
+def test_read_eval_takes_the_largest_reduced_count_but_never_another_step_limit(tmp_path):
+    from jaxform import records
+
+    ev = tmp_path / "run" / "eval"
+    ev.mkdir(parents=True)
+    for name, n in [("goal_certified_episodes20", 20), ("goal_certified_episodes300", 300),
+                    ("goal_certified_episodes900_steps100", 900), ("goal_certified_seed1_episodes999", 999)]:
+        (ev / f"{name}.json").write_text(json.dumps({"rows": [{"episodes": n}]}))
+    assert records.read_eval(str(tmp_path / "run"), "goal", "certified")["rows"][0]["episodes"] == 300
+    (ev / "goal_certified.json").write_text(json.dumps({"rows": [{"episodes": 1000}]}))
+    assert records.read_eval(str(tmp_path / "run"), "goal", "certified")["rows"][0]["episodes"] == 1000
+    assert records.read_eval(str(tmp_path / "run"), "spath", "certified") is None
