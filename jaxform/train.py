@@ -12,9 +12,12 @@ Top-down, in execution order:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import os
+import signal
 import sys
+import threading
 import time
 from typing import Any
 
@@ -196,6 +199,23 @@ def state_layout(sections):
     return mesh, parallel.state_shardings(shapes, mesh)
 
 
+@contextlib.contextmanager
+def _sigint_deferred():
+    """Ctrl-C during a checkpoint write is held until the write ends: interrupted inside it, orbax's
+    writer threads were left half done and the process hung instead of exiting."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got = []
+    old = signal.signal(signal.SIGINT, lambda *_: got.append(1))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+    if got:
+        raise KeyboardInterrupt
+
+
 def train(sections, run_dir: str, resume: bool = False, progress: bool = True, log_every: int = 0) -> TrainState:
     """Run (or continue) a training run in run_dir on every device of every process (parallel.py);
     returns the final state. Process 0 writes the config and the metrics; all write checkpoint shards."""
@@ -256,7 +276,8 @@ def train(sections, run_dir: str, resume: bool = False, progress: bool = True, l
             write_metrics(run_dir, metrics, tc, start, time.perf_counter() - t0, log_every)
             if progress and multi:
                 print(f"{start + tc.segment}/{tc.iterations} it  {time.perf_counter() - t0:.0f} s", flush=True)
-        ck.save(run_dir, ts, tc.keep_checkpoints)
+        with _sigint_deferred():
+            ck.save(run_dir, ts, tc.keep_checkpoints)
     if progress and main and not multi:
         print()
     return ts

@@ -63,9 +63,8 @@ def test_ctrl_c_says_where_to_resume_and_resume_goes_on(tmp_path):
     proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     ck = tmp_path / "r" / "checkpoints"
     t0 = time.time()
-    while not (ck.exists() and os.listdir(ck)) and time.time() - t0 < 240:
-        time.sleep(0.5)
-    time.sleep(1.0)
+    while not (ck.exists() and any(x.isdigit() for x in os.listdir(ck))) and time.time() - t0 < 240:
+        time.sleep(0.2)  # a checkpoint written: Ctrl-C now lands in a segment or in the next write
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130 and "Traceback" not in err, err
