@@ -46,9 +46,10 @@ def read_eval(run: str, protocol: str, filt: str, agent_seed: int = 0, overrides
     stem = results.eval_stem(run, protocol, filt, None, agent_seed, overrides)
     found = results.read(stem)
     if found is None:
-        counts = [int(m[len(stem) + 9:-5]) for m in glob.glob(glob.escape(stem) + "_episodes*.json")
-                  if m[len(stem) + 9:-5].isdigit()]
-        found = results.read(f"{stem}_episodes{max(counts)}") if counts else None
+        prefix = stem + "_episodes"
+        tails = [m[len(prefix):-len(".json")] for m in glob.glob(glob.escape(prefix) + "*.json")]
+        counts = [int(t) for t in tails if t.isdigit()]  # "300", not "300_steps100"
+        found = results.read(f"{prefix}{max(counts)}") if counts else None
     return found
 
 

@@ -7,7 +7,6 @@ is expected). The committed agent shows what the full pipeline gives.
 
 from __future__ import annotations
 
-import json
 import os
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -31,7 +30,8 @@ def show(run_dir: str, seed: int = 0) -> list[str]:
 
 def recorded() -> str:
     """The committed agent's recorded single-goal figures, one line."""
-    with open(os.path.join(PRETRAINED, "eval", "goal_certified.json")) as f:
-        row = json.load(f)["rows"][0]
+    from . import results
+
+    row = results.read(os.path.join(PRETRAINED, "eval", "goal_certified"))["rows"][0]
     return (f"{row['success']:.1%} single-goal success, {row['collision']:.1%} collisions, final formation error "
             f"{row['final_formation_error_m']:.2f} m over {row['episodes']} trials (certified filter)")

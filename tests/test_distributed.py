@@ -16,14 +16,15 @@ import pytest
 
 from jaxform import config, parallel, train
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from test_train import TINY  # noqa: E402
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-TINY = {"env.max_steps": 30, "filter.iterations": 2, "agent.batch_size": 8, "agent.actor_hidden": "[32,32]",
-        "agent.critic_hidden": 16, "agent.critic_mlp": "[32,32]", "train.envs": 4, "train.warmup": 16,
-        "train.buffer_size": 64, "train.eval_episodes": 4, "train.eval_steps": 20}
-
-
 def _sets(**more):
-    return [f"{k}={v}" for k, v in {**TINY, **more}.items()]
+    """test_train.TINY as --set overrides (warm-up 16: updates start within the 20-iteration segments), then `more`."""
+    flat = {f"{sec}.{k}": v for sec, kv in TINY.items() for k, v in kv.items()}
+    flat = {k: str(v).replace(" ", "") for k, v in {**flat, "train.warmup": 16, **more}.items()}
+    return [f"{k}={v}" for k, v in flat.items()]
 
 
 def _env(devices: int = 1) -> dict:

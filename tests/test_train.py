@@ -14,13 +14,15 @@ from jaxform import config, train
 BOUNDS = (jnp.array([0.0, -0.75]), jnp.array([0.75, 0.75]))
 
 
+# The smallest config that trains end to end (tests/test_distributed.py passes it to the CLI as --set).
+TINY = {"env": {"max_steps": 30}, "filter": {"iterations": 2},
+        "agent": {"batch_size": 8, "actor_hidden": [32, 32], "critic_hidden": 16, "critic_mlp": [32, 32]},
+        "train": {"envs": 4, "iterations": 4, "segment": 2, "warmup": 8, "buffer_size": 64, "eval_episodes": 4,
+                  "eval_steps": 20}}
+
+
 def tiny_sections(**train_kw):
-    kw = {"envs": 4, "iterations": 4, "segment": 2, "warmup": 8, "buffer_size": 64, "eval_episodes": 4,
-          "eval_steps": 20, **train_kw}
-    return config.load_dict({"env": {"max_steps": 30}, "filter": {"iterations": 2},
-                             "agent": {"batch_size": 8, "actor_hidden": [32, 32], "critic_hidden": 16,
-                                       "critic_mlp": [32, 32]},
-                             "train": kw})
+    return config.load_dict({**TINY, "train": {**TINY["train"], **train_kw}})
 
 
 @pytest.fixture(scope="module")
