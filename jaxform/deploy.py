@@ -42,6 +42,14 @@ class Policy:
                 x = np.maximum(x, 0.0)
         return self.lo + (np.tanh(x[..., :2]) + 1.0) * 0.5 * (self.hi - self.lo)
 
+    def points(self, obs, pose):
+        """(3, 2) what the safety filter avoids, from a robot's observation and pose: its two ring neighbours
+        and the nearest obstacle point (jaxform.env.observation.perceived_points)."""
+        r, pose = self.params["n_rays"], np.asarray(pose, np.float64)
+        tail = np.asarray(obs, np.float64)[r:]
+        pairs = [(tail[0], tail[1]), (tail[2], tail[3]), (tail[7], tail[8])]  # d_nbr_prev, d_nbr_next, d_obs
+        return np.array([pose[:2] + d * np.array([np.cos(pose[2] + a), np.sin(pose[2] + a)]) for d, a in pairs])
+
     def observe(self, scan, pose, neighbours_xy, target, centroid_xy, d_ref, prev_action):
         """One robot's observation: scan (R,) ranges from the heading counter-clockwise, pose (x, y, theta),
         neighbours_xy (2, 2) ring neighbours i-1 and i+1, target (2,), centroid_xy (2,), d_ref, prev_action (2,)."""

@@ -2,7 +2,9 @@
 
 Writes DIR/actor.npz (the actor MLP's kernels and biases, the action box), DIR/params.json (what the
 observation needs: rays, lidar range, the neighbour rule) and DIR/policy.py (jaxform/deploy.py: numpy
-only, `Policy(DIR).observe(...)` and `.act(obs)`).
+only, `Policy(DIR).observe(...)` and `.act(obs)`); and the run's safety filter as C in DIR/filter/
+(jaxform/safety/codegen.py; `make -C DIR/filter` builds it) with DIR/safety_filter.py, its numpy and
+ctypes caller (jaxform/deploy_filter.py).
 """
 
 from __future__ import annotations
@@ -18,7 +20,8 @@ import numpy as np
 from .config import ArgumentParser
 
 
-def export(run_dir: str, out: str, seed: int = 0, checkpoint: int | None = None) -> list[str]:
+def export(run_dir: str, out: str, seed: int = 0, checkpoint: int | None = None,
+           filter_mode: str | None = None) -> list[str]:
     from . import checkpoint as ck
     from .env import action_bounds
 
@@ -36,7 +39,20 @@ def export(run_dir: str, out: str, seed: int = 0, checkpoint: int | None = None)
         json.dump({"n_rays": p.n_rays, "lidar_min": p.lidar_min, "lidar_max": p.lidar_max,
                    "neighbour_skip": p.neighbour_skip, "obs_dim": p.n_rays + 12, "dt": p.dt,
                    "run": os.path.abspath(run_dir), "seed": seed, "checkpoint": checkpoint}, f, indent=1)
-    shutil.copyfile(os.path.join(os.path.dirname(os.path.abspath(__file__)), "deploy.py"), paths[2])
+    here = os.path.dirname(os.path.abspath(__file__))
+    shutil.copyfile(os.path.join(here, "deploy.py"), paths[2])
+    fp = sections["filter"] if filter_mode is None else sections["filter"].replace(mode=filter_mode)
+    if fp.mode == "off":
+        return paths
+    from .safety import codegen
+
+    # The C is always the fast solver (the one training runs), with the run's horizon and iterations.
+    paths += codegen.write_c(fp.replace(solver="fast"), p.n_rays, os.path.join(out, "filter"))
+    with open(os.path.join(out, "filter", "filter.json"), "w") as f:
+        json.dump({"mode": fp.mode, "solver": "fast", "horizon": fp.horizon, "iterations": fp.iterations,
+                   "n_rays": p.n_rays, "run_solver": fp.solver}, f, indent=1)
+    paths += [os.path.join(out, "filter", "filter.json"), os.path.join(out, "safety_filter.py")]
+    shutil.copyfile(os.path.join(here, "deploy_filter.py"), paths[-1])
     return paths
 
 
@@ -48,11 +64,13 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="which trained seed (default 0)")
     ap.add_argument("--checkpoint", type=int, default=None,
                     help="the actors saved at this iteration (default: the latest full checkpoint)")
+    ap.add_argument("--filter", choices=("paper", "certified", "off"), default=None,
+                    help="the safety filter to write as C (default: the run's filter.mode; off writes none)")
     args = ap.parse_args(argv)
     from .config import ConfigError
 
     try:
-        paths = export(args.run, args.out, args.seed, args.checkpoint)
+        paths = export(args.run, args.out, args.seed, args.checkpoint, args.filter)
     except (ConfigError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

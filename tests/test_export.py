@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -12,6 +13,7 @@ import pytest
 
 from jaxform import env, export, policy, train
 from jaxform.env.observation import centroid, neighbours, scan
+from jaxform.safety import shield
 
 sys.path.insert(0, os.path.dirname(__file__))
 from test_train import tiny_sections  # noqa: E402
@@ -26,7 +28,16 @@ d = np.load(sys.argv[2])
 pi = policy.Policy(sys.argv[1])
 obs = np.stack([pi.observe(*(d[k][i] for k in ("scan", "pose", "nbrs", "target", "centroid", "d_ref", "prev")))
                 for i in range(len(d["scan"]))])
-np.savez(sys.argv[3], act=pi.act(d["obs"]), obs=obs)
+out = {"act": pi.act(d["obs"]), "obs": obs}
+if len(sys.argv) > 4:  # the C safety filter through safety_filter.py, one fresh warm start per robot-step
+    import safety_filter
+    sf = safety_filter.SafetyFilter(sys.argv[1])
+    a_safe = []
+    for i in range(len(d["obs"])):
+        sf.reset()
+        a_safe.append(sf(0, d["pose"][i], pi.points(d["obs"][i], d["pose"][i]), d["a_rl"][i], d["scan"][i])[0])
+    out["a_safe"] = np.stack(a_safe)
+np.savez(sys.argv[3], **out)
 """
 
 
@@ -35,7 +46,7 @@ def exported(tmp_path_factory):
     root = tmp_path_factory.mktemp("export")
     s = tiny_sections(iterations=2, segment=2)
     train.train(s, str(root / "run"), progress=False)
-    assert export.main([str(root / "run"), "--out", str(root / "out")]) == 0
+    assert export.main([str(root / "run"), "--out", str(root / "out"), "--filter", "certified"]) == 0
     return root, s
 
 
@@ -66,7 +77,7 @@ def _recorded(p, n_envs=50, steps=7):
 def test_numpy_policy_equals_the_jitted_one_without_importing_jax(exported, tmp_path):
     root, s = exported
     out = root / "out"
-    assert sorted(os.listdir(out)) == ["actor.npz", "params.json", "policy.py"]
+    assert sorted(os.listdir(out)) == ["actor.npz", "filter", "params.json", "policy.py", "safety_filter.py"]
     assert json.load(open(out / "params.json"))["obs_dim"] == env.obs_dim(s["env"])
     rec = _recorded(s["env"])
     assert rec["obs"].shape == (1050, 52)
@@ -78,6 +89,29 @@ def test_numpy_policy_equals_the_jitted_one_without_importing_jax(exported, tmp_
     np.testing.assert_allclose(res["act"], np.asarray(act(jnp.asarray(rec["obs"]))), atol=1e-5)
     # the observation rebuilt from the robot's own data: every column, angles to 1e-5 rad
     np.testing.assert_allclose(res["obs"], rec["obs"], atol=1e-5)
+
+
+@pytest.mark.skipif(shutil.which("cc") is None or shutil.which("make") is None, reason="needs a C compiler and make")
+def test_the_exported_c_filter_runs_without_jax_and_equals_the_jax_filter(exported, tmp_path):
+    """The deploy loop's last step: observation -> safety_filter.py (the generated C, built with its
+    Makefile) -> (v, w), in a process without JAX, against shield.filter_actions on the same robots."""
+    root, s = exported
+    out, fp = root / "out", s["filter"].replace(mode="certified")
+    p = s["env"].replace(n_static_min=8, n_static_max=8)  # cylinders near the robots, so the filter acts
+    assert json.load(open(out / "filter" / "filter.json"))["mode"] == "certified"
+    subprocess.run(["make", "-C", str(out / "filter"), "CFLAGS=-O1"], check=True, capture_output=True, timeout=300)
+    rec = _recorded(p, n_envs=40, steps=2)  # 240 robot-steps
+    lo, hi = env.action_bounds(p)
+    rec["a_rl"] = np.asarray(jax.random.uniform(jax.random.PRNGKey(9), (len(rec["obs"]), 2), minval=lo, maxval=hi))
+    warm = jnp.zeros((len(rec["obs"]), 1, fp.horizon, 2))
+    want, _, _ = shield.filter_actions(fp, p, jnp.asarray(rec["pose"])[:, None], jnp.asarray(rec["obs"])[:, None],
+                                       jnp.asarray(rec["a_rl"])[:, None], warm)
+    np.savez(tmp_path / "rec.npz", **rec)
+    subprocess.run([sys.executable, "-c", NO_JAX, str(out), str(tmp_path / "rec.npz"), str(tmp_path / "res.npz"), "c"],
+                   check=True, timeout=60)
+    got, want = np.load(tmp_path / "res.npz")["a_safe"], np.asarray(want[:, 0])
+    assert np.mean(np.abs(want - rec["a_rl"]).max(-1) > 0.05) > 0.1  # the filter changed these actions
+    assert np.mean(np.abs(got - want).max(-1) > 1e-3) < 0.01  # float32 JAX, float64 C
 
 
 def test_export_reports_a_missing_run_in_one_line(tmp_path, capsys):

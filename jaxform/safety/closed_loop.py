@@ -1,7 +1,8 @@
 """Closed-loop runs of the certified check against random and adversarial proposals.
 
 Used by the safety test and benchmark: E environments in one scanned program, every robot's
-proposal passed through `certify` (the guarantee does not depend on the NMPC before it).
+proposal passed through `certify` (the guarantee does not depend on the NMPC before it). And
+`filter_inputs`, what the whole filter meets in closed loop, for checking its C (jaxform.safety.codegen).
 """
 
 from __future__ import annotations
@@ -10,9 +11,10 @@ import jax
 import jax.numpy as jnp
 
 from .. import env
-from ..env.observation import column
+from ..env.observation import column, perceived_points
 from .certify import certify
 from .params import FilterParams
+from .shield import filter_actions
 
 
 def proposals(kind: str, p: env.EnvParams):
@@ -58,3 +60,33 @@ def run(key, p: env.EnvParams, fp: FilterParams, kind: str, n_envs: int, n_steps
 
     _, out = jax.lax.scan(body, (obs, state), jax.random.split(k_run, n_steps))
     return out
+
+
+def filter_inputs(key, p: env.EnvParams, fp: FilterParams, n_envs: int, n_steps: int):
+    """Every robot-step's filter inputs, and the filter's outputs, driving random proposals through
+    `shield.filter_actions` (in JAX's default dtype: float64 under jax.enable_x64). Returns flat
+    (E * N * n_steps, k) numpy arrays: x0, a_rl, points (neighbours i-1, i+1, obstacle point; x, y each),
+    warm, ranges, and a_safe, warm_next, fallback, changed. An ended environment keeps stepping: its
+    states are valid inputs all the same."""
+    import numpy as np
+
+    k_reset, k_run = jax.random.split(key)
+    keys = jax.random.split(k_reset, n_envs)
+    obs, s = jax.vmap(env.reset, (0, None))(keys, p)
+    warm = jnp.zeros((n_envs, p.n_robots, fp.horizon, 2), obs.dtype)
+    lo, hi = env.action_bounds(p)
+    filt = jax.jit(lambda pose, o, a, w: filter_actions(fp, p, pose, o, a, w))
+    step = jax.jit(jax.vmap(env.step_env, (0, 0, 0, None)), static_argnums=3)
+    rows = []
+    for k in jax.random.split(k_run, n_steps):
+        a_rl = jax.random.uniform(k, (n_envs, p.n_robots, 2), obs.dtype, lo, hi)
+        nbrs, obstacle = jax.vmap(lambda o, x: perceived_points(o, x, p))(obs, s.pose)
+        a_safe, warm_next, info = filt(s.pose, obs, a_rl, warm)
+        rows.append({"x0": s.pose, "a_rl": a_rl, "points": jnp.concatenate([nbrs, obstacle[:, :, None]], 2),
+                     "warm": warm, "ranges": obs[..., : p.n_rays], "a_safe": a_safe, "warm_next": warm_next,
+                     "fallback": info.get("fallback", jnp.zeros(a_safe.shape[:2], jnp.int32)),
+                     "changed": info["changed"]})
+        obs, s, *_ = step(keys, s, a_safe, p)
+        warm = warm_next
+    flat = lambda v: np.asarray(v, np.float64).reshape((n_envs * p.n_robots * n_steps, -1))  # noqa: E731
+    return {k: flat(jnp.stack([r[k] for r in rows])) for k in rows[0]}
