@@ -139,7 +139,10 @@ def load_actor(run_dir: str, seed: int = 0, checkpoint: int | None = None):
     if checkpoint is None:
         path = latest_checkpoint(run_dir)
         if path is None:
-            raise FileNotFoundError(f"no checkpoint in {run_dir}")
+            saved = sorted(int(d) for d in os.listdir(policy_dir(run_dir)) if d.isdigit()) \
+                if os.path.isdir(policy_dir(run_dir)) else []
+            hint = f"; its actors are saved at iterations {saved}: choose one with --checkpoint" if saved else ""
+            raise FileNotFoundError(f"no checkpoint in {run_dir}{hint}")
         actors = restore_learner(path, sections).actor
     else:
         path = os.path.join(policy_dir(run_dir), str(checkpoint))

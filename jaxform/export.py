@@ -75,6 +75,8 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print("exported: " + ", ".join(paths))
+    if any(p.endswith("Makefile") for p in paths):
+        print(f"build the safety filter with: make -C {os.path.join(args.out, 'filter')}")
     return 0
 
 
