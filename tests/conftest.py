@@ -48,8 +48,18 @@ def bench_module():
 
 
 def make_state(p: env.EnvParams, pose, target=(3.0, 3.0), circles=(), segments=(), dynamic=(), d_ref=1.0,
-               prev_action=None):
-    """A hand-built state: circles [(x, y, r)], segments [((ax, ay), (bx, by))], dynamic [(x, y, r, vx, vy)]."""
+               prev_action=None, rects=()):
+    """A hand-built state: circles [(x, y, r)], segments [((ax, ay), (bx, by))], dynamic [(x, y, r, vx, vy)],
+    rects [(x, y, length, width, phi)] (closed rectangles, as boxes and wall sections are; after the segments,
+    in whole groups of four slots)."""
+    from jaxform.env.scenarios import _rect_segments
+
+    first = -(-len(segments) // 4) * 4  # rectangles start at a group of four
+    used = [True] * len(segments) + [False] * (first - len(segments)) + [True] * (4 * len(rects))
+    segments = list(segments) + [((0.0, 0.0), (0.0, 0.0))] * (first - len(segments))
+    for x, y, length, width, phi in rects:
+        a, b = _rect_segments(jnp.array([x, y], jnp.float32), jnp.float32(length), jnp.float32(width), jnp.float32(phi))
+        segments += [(tuple(map(float, a[i])), tuple(map(float, b[i]))) for i in range(4)]
     s = _reset(jax.random.PRNGKey(0), p)
     o = s.obstacles
     C, S, M = o.circle_pos.shape[0], o.seg_a.shape[0], o.dyn_pos.shape[0]
@@ -62,10 +72,13 @@ def make_state(p: env.EnvParams, pose, target=(3.0, 3.0), circles=(), segments=(
         return arr, jnp.arange(size) < len(rows)
 
     circ, cm = fill(list(circles), 3, C)
-    seg, sm = fill([(a[0], a[1], b[0], b[1]) for a, b in segments], 4, S)
+    seg, _ = fill([(a[0], a[1], b[0], b[1]) for a, b in segments], 4, S)
+    sm = jnp.arange(S) < 0
+    sm = sm.at[: len(used)].set(jnp.asarray(used, bool)) if used else sm
     dyn, dm = fill(list(dynamic), 5, M)
     o = o.replace(circle_pos=circ[:, :2], circle_r=circ[:, 2], circle_mask=cm,
                   seg_a=seg[:, :2], seg_b=seg[:, 2:], seg_mask=sm,
+                  seg_rect=(jnp.arange(S) >= first) & sm,
                   dyn_pos=dyn[:, :2], dyn_r=dyn[:, 2], dyn_vel=dyn[:, 3:], dyn_mask=dm)
     n = p.n_robots
     return s.replace(pose=jnp.asarray(pose, jnp.float32), obstacles=o, d_ref=jnp.float32(d_ref),

@@ -126,6 +126,18 @@ def test_clearance_values(state_factory):
     assert float(c["wall"][0]) == pytest.approx(5.0 - abs(pose[0, 1]), abs=1e-6)
 
 
+def test_clearance_inside_a_box_is_negative_and_a_collision(state_factory):
+    """Signed, as for circles: a centre 0.05 m inside a box's side is at -0.05; its lone sides are not bodies."""
+    p = P3.replace(n_static_min=1, n_static_max=1, static_kinds=("box",))
+    pose = np.array([[1.2, 0.0, 0.0], [-2.0, 2.0, 0.0], [-2.0, -2.0, 0.0]], np.float32)
+    s = state_factory(p, pose, rects=[(1.0, 0.0, 0.5, 0.5, 0.0)])
+    assert float(env.clearances(s, p)["obstacle"][0]) == pytest.approx(-0.05, abs=1e-6)
+    _, _, _, term, _, info = step(jax.random.PRNGKey(0), s, jnp.zeros((3, 2)), p)
+    assert bool(info["collision_obstacle"][0]) and bool(term)
+    side = state_factory(p, pose, segments=[((1.25, -0.25), (1.25, 0.25))])  # one side alone: outside it
+    assert float(env.clearances(side, p)["obstacle"][0]) == pytest.approx(0.05, abs=1e-6)
+
+
 def test_stuck_terminates_after_30_steps(state_factory):
     s = state_factory(P3, tri(1.0))
     for t in range(30):

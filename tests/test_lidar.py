@@ -4,7 +4,7 @@ import jax
 import numpy as np
 import pytest
 import shapely
-from shapely.geometry import LineString, Point
+from shapely.geometry import LineString, Point, Polygon
 
 from jaxform import env
 from jaxform.env.geometry import ray_arena, ray_circle, ray_directions, ray_segment, wrap_angle
@@ -32,6 +32,7 @@ def reference_scan(state, p):
     for a, b, m in zip(o.seg_a, o.seg_b, o.seg_mask):
         if m:
             bodies.append(LineString([a, b]))
+    rects = [Polygon(np.float64(o.seg_a[k:k + 4])) for k in range(0, len(o.seg_a), 4) if o.seg_rect[k] and o.seg_mask[k]]
     n = p.n_robots
     for j in range(n):
         discs.append((np.float64(s.pose[j, :2]), p.robot_radius, j))
@@ -55,6 +56,8 @@ def reference_scan(state, p):
             # Near-tangent rays are ill-conditioned in float32 (t moves like sqrt(eps)).
             perp = np.abs(cross(dirs.T, c - origin))
             graze[i] |= (np.abs(perp - r) < 2e-3) & (dirs @ (c - origin) > 0)
+        if any(r.covers(Point(origin)) for r in rects) or np.any(np.abs(origin) >= h):
+            best[:] = 0.0  # inside or on a box, a wall section, or the arena's walls: the same convention
         for g in bodies[1:]:
             a, b = np.asarray(g.coords)
             graze[i] |= np.minimum(np.abs(cross(dirs.T, a - origin)), np.abs(cross(dirs.T, b - origin))) < 2e-3
@@ -107,6 +110,56 @@ def test_lidar_unrolled_and_vectorised_give_the_same_ranges(monkeypatch, unroll_
     assert np.mean(default < p.lidar_max) > 0.2  # and the scenes are not empty
 
 
+def test_a_sensor_centred_in_a_box_reads_the_minimum_range(state_factory):
+    """The issue's case: a robot at (0, 0), heading 0, in an axis-aligned 0.5 m box read 0.25 m on ray 0
+    and 0.354 m on ray 5 (the box's inner sides); the convention is 0.12 m on every ray, as inside a circle."""
+    p = env.EnvParams(n_robots=3, n_static_min=1, n_static_max=1, static_kinds=("box",))
+    s = state_factory(p, [[0.0, 0.0, 0.0], [3.0, 3.0, 0.0], [-3.0, 3.0, 0.0]], rects=[(0.0, 0.0, 0.5, 0.5, 0.0)])
+    r = np.asarray(scan(s, p))
+    np.testing.assert_array_equal(r[0], np.float32(p.lidar_min))
+    assert np.all(r[1:] > 1.0)  # the others, outside, see it and the walls
+
+
+# (body, sensor offset from the body's centre: inside, on, just outside). "On" is exact where float32 holds
+# the surface point (radius 0.25); a robot's 0.105 m is not, so its "on" is 1e-6 m inside.
+SENSOR_CASES = [
+    ("cylinder", [0.1, 0.25, 0.26]), ("dynamic", [0.0, 0.25, 0.2501]), ("robot", [0.05, 0.104999, 0.11]),
+    ("box", [0.0, 0.25, 0.251]), ("wall", [0.0, 0.11, 0.12]), ("arena", [0.5, 0.0, -0.001]),
+]
+
+
+@pytest.mark.parametrize("body,offsets", SENSOR_CASES)
+def test_sensor_inside_on_and_just_outside_every_kind_of_body(state_factory, body, offsets):
+    """A sensor inside or on a body reads the minimum range on every ray; just outside, the exact ranges
+    (shapely in float64). The rectangles also rotated (30 degrees), the sensor offset along their axis."""
+    p = env.EnvParams(n_robots=3, n_static_min=2, n_static_max=2, static_kinds=("cylinder", "box", "wall"),
+                      n_dynamic_min=1, n_dynamic_max=1)
+    far = [[3.0, 3.0, 0.0], [-3.0, 3.0, 0.0]]
+    centre = np.array([1.0, -1.0], np.float32)
+    for phi in ((0.0, np.pi / 6) if body in ("box", "wall") else (0.0,)):
+        for k, off in enumerate(offsets):
+            axis = np.array([np.cos(phi), np.sin(phi)], np.float32)
+            kw = {"cylinder": dict(circles=[(1.0, -1.0, 0.25)]), "dynamic": dict(dynamic=[(1.0, -1.0, 0.25, 0.0, 0.0)]),
+                  "box": dict(rects=[(1.0, -1.0, 0.5, 0.5, phi)]), "wall": dict(rects=[(1.0, -1.0, 2.0, 0.22, phi)]),
+                  "robot": {}, "arena": {}}[body]
+            if body == "wall":  # across the wall's thickness
+                axis = np.array([-np.sin(phi), np.cos(phi)], np.float32)
+            xy = centre + off * axis
+            if body == "arena":
+                xy = np.array([p.arena_half + off, 0.0], np.float32)
+            pose = [[float(xy[0]), float(xy[1]), 0.3]] + far
+            if body == "robot":  # another robot at the centre
+                pose = [[float(xy[0]), float(xy[1]), 0.3], [1.0, -1.0, 0.0], far[1]]
+            s = state_factory(p, pose, **kw)
+            got = np.asarray(scan(s, p))[0]
+            want, graze = reference_scan(s, p)
+            if k < 2:  # inside, on
+                np.testing.assert_array_equal(got, np.float32(p.lidar_min), err_msg=f"{body} phi={phi:.2f} offset {off}")
+            else:
+                assert np.any(got > 2 * p.lidar_min) and np.any(got == np.float32(p.lidar_min))
+            np.testing.assert_allclose(got[~graze[0]], want[0][~graze[0]], atol=1e-5, err_msg=f"{body} offset {off}")
+
+
 def test_ray_primitives_by_hand():
     o = np.array([0.0, 0.0], np.float32)
     u = np.array([1.0, 0.0], np.float32)
@@ -118,6 +171,7 @@ def test_ray_primitives_by_hand():
     assert float(ray_segment(o, u, np.array([1.0, 0.5]), np.array([1.0, 1.0]), True)) == np.inf
     assert float(ray_segment(o, u, np.array([1.0, 0.0]), np.array([2.0, 0.0]), True)) == np.inf  # parallel
     assert float(ray_arena(np.array([1.0, 2.0]), u, 5.0)) == pytest.approx(4.0)
+    assert float(ray_arena(np.array([5.0, 2.0]), -u, 5.0)) == 0.0  # on the walls: inside a body
     d = np.array([np.cos(np.pi / 4), np.sin(np.pi / 4)], np.float32)
     assert float(ray_arena(np.array([0.0, 0.0]), d, 5.0)) == pytest.approx(5 * np.sqrt(2), rel=1e-6)
 

@@ -65,12 +65,13 @@ def ray_segment(o: jax.Array, u: jax.Array, a: jax.Array, b: jax.Array, mask: ja
 
 
 def ray_arena(o: jax.Array, u: jax.Array, half: jax.Array) -> jax.Array:
-    """Distance along the ray from inside the square [-half, half]^2 to its boundary."""
+    """Distance along the ray from inside the square [-half, half]^2 to its boundary; 0 from on or beyond
+    it (inside the walls)."""
     # Per axis the exit is at +half for u > 0 and -half for u < 0; a zero component never exits.
     wall = jnp.where(u >= 0.0, half, -half)
     safe_u = jnp.where(u == 0.0, 1.0, u)
     t = jnp.where(u == 0.0, INF, (wall - o) / safe_u)
-    return jnp.maximum(jnp.min(t), 0.0)
+    return jnp.where(jnp.any(jnp.abs(o) >= half), 0.0, jnp.maximum(jnp.min(t), 0.0))
 
 
 # --- one point against one shape: clearance to the body surface ----------------------------
@@ -88,6 +89,15 @@ def point_circle_dist(p: jax.Array, c: jax.Array, r: jax.Array, mask: jax.Array)
 
 def point_arena_dist(p: jax.Array, half: jax.Array) -> jax.Array:
     return jnp.min(half - jnp.abs(p))
+
+
+def inside_rectangle(p: jax.Array, a: jax.Array, b: jax.Array, rect: jax.Array) -> jax.Array:
+    """() bool: p is inside or on one of the closed rectangles among the segments a, b (S, 2) (S a multiple
+    of 4): those k with rect[4k], whose sides are 4k..4k+3 counter-clockwise, so the inside is left of each."""
+    if a.shape[0] == 0:
+        return jnp.zeros((), bool)
+    left = (cross2(b - a, p - a) >= 0.0).reshape(-1, 4)  # (K, 4) on or left of each side
+    return jnp.any(jnp.all(left, 1) & rect.reshape(-1, 4)[:, 0])
 
 
 # --- lifted over rays ----------------------------------------------------------------------
@@ -108,8 +118,10 @@ def ray_directions(theta: jax.Array, n_rays: int) -> jax.Array:
     return jnp.stack([c * base[:, 0] - s * base[:, 1], s * base[:, 0] + c * base[:, 1]], -1)
 
 
-def lidar_scan(pose, n_rays, half, circ_c, circ_r, circ_m, seg_a, seg_b, seg_m, r_min, r_max) -> jax.Array:
-    """(R,) ranges of one robot's scan against the arena, circles (C,) and segments (S,), clipped."""
+def lidar_scan(pose, n_rays, half, circ_c, circ_r, circ_m, seg_a, seg_b, seg_m, r_min, r_max, seg_rect=None) -> jax.Array:
+    """(R,) ranges of one robot's scan against the arena, circles (C,) and segments (S,), clipped. seg_rect (S,)
+    marks the sides of closed rectangles (inside_rectangle): from inside or on one every ray reads r_min,
+    as inside a circle."""
     o = pose[:2]
     dirs = ray_directions(pose[2], n_rays)  # (R, 2)
     over_rays = lambda f: jax.vmap(f, (None, 0, None, None, None))  # noqa: E731
@@ -121,4 +133,6 @@ def lidar_scan(pose, n_rays, half, circ_c, circ_r, circ_m, seg_a, seg_b, seg_m, 
         else:
             for k in range(n):
                 t = jnp.minimum(t, over_rays(ray_shape)(o, dirs, *(x[k] for x in shapes)))
+    if seg_rect is not None:
+        t = jnp.where(inside_rectangle(o, seg_a, seg_b, seg_rect & seg_m), 0.0, t)
     return jnp.clip(t, r_min, r_max)

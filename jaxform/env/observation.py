@@ -60,9 +60,9 @@ def scan(state: EnvState, p: EnvParams) -> jax.Array:
     base = jnp.concatenate([o.circle_mask, o.dyn_mask, jnp.ones((n,), bool)], 0)
     not_self = jnp.arange(circ_c.shape[0])[None, :] != (o.circle_pos.shape[0] + o.dyn_pos.shape[0]
                                                           + jnp.arange(n))[:, None]  # (N, C+M+N)
-    cast = jax.vmap(lidar_scan, in_axes=(0, None, None, None, None, 0, None, None, None, None, None))
+    cast = jax.vmap(lidar_scan, in_axes=(0, None, None, None, None, 0, None, None, None, None, None, None))
     return cast(state.pose, p.n_rays, p.arena_half, circ_c, circ_r, base & not_self,
-                o.seg_a, o.seg_b, o.seg_mask, p.lidar_min, p.lidar_max)
+                o.seg_a, o.seg_b, o.seg_mask, p.lidar_min, p.lidar_max, o.seg_rect)
 
 
 def nearest_obstacle(pose, ranges, nbr_xy, p: EnvParams):

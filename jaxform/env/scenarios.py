@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from .draws import Draws
-from .geometry import dot2, point_circle_dist, point_segment_dist, safe_norm
+from .geometry import dot2, inside_rectangle, point_circle_dist, point_segment_dist, safe_norm
 from .params import EnvParams, STARTS
 from .state import Obstacles
 
@@ -169,14 +169,17 @@ def s_path(p: EnvParams, path_id) -> jax.Array:
 
 
 def static_clearance(point, obs: Obstacles) -> jax.Array:
-    """Distance from a point to the nearest static obstacle surface (inf when none)."""
+    """Signed distance from a point to the nearest static obstacle surface (negative inside a body; inf
+    when none)."""
     d = jnp.inf
     if obs.circle_pos.shape[0]:
         d = jnp.minimum(d, jnp.min(jax.vmap(point_circle_dist, (None, 0, 0, 0))(
             point, obs.circle_pos, obs.circle_r, obs.circle_mask)))
     if obs.seg_a.shape[0]:
-        d = jnp.minimum(d, jnp.min(jax.vmap(point_segment_dist, (None, 0, 0, 0))(
-            point, obs.seg_a, obs.seg_b, obs.seg_mask)))
+        sides = jnp.min(jax.vmap(point_segment_dist, (None, 0, 0, 0))(point, obs.seg_a, obs.seg_b, obs.seg_mask))
+        # Bodies never overlap, so inside a rectangle its own side is the nearest surface.
+        inside = inside_rectangle(point, obs.seg_a, obs.seg_b, obs.seg_rect & obs.seg_mask)
+        d = jnp.minimum(d, jnp.where(inside, -sides, sides))
     return d
 
 
@@ -283,7 +286,7 @@ def sample_obstacles(u: Draws, p: EnvParams, robots_xy, targets, d_ref) -> Obsta
 
     return Obstacles(
         circle_pos=pos[: p.n_circles], circle_r=cyl_r[: p.n_circles], circle_mask=circle_mask,
-        seg_a=seg_a, seg_b=seg_b, seg_mask=seg_mask,
+        seg_a=seg_a, seg_b=seg_b, seg_mask=seg_mask, seg_rect=jnp.ones_like(seg_mask),
         dyn_pos=dyn_pos, dyn_vel=dyn_vel, dyn_r=dyn_r, dyn_mask=dyn_ok,
     )
 

@@ -16,6 +16,9 @@ class Obstacles:
     seg_a: jax.Array  # (S, 2) box sides and wall sections
     seg_b: jax.Array  # (S, 2)
     seg_mask: jax.Array  # (S,) bool
+    # (S,) bool: the side of a closed rectangle (a box, a wall section) whose four sides are the slots
+    # 4k..4k+3, counter-clockwise; a sensor inside or on one reads the minimum range (docs/env.md)
+    seg_rect: jax.Array
     dyn_pos: jax.Array  # (M, 2) dynamic cylinders
     dyn_vel: jax.Array  # (M, 2) m/s
     dyn_r: jax.Array  # (M,)
