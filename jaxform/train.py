@@ -12,12 +12,9 @@ Top-down, in execution order:
 from __future__ import annotations
 
 import argparse
-import contextlib
 import csv
 import os
-import signal
 import sys
-import threading
 import time
 from typing import Any
 
@@ -30,7 +27,7 @@ from flax import struct
 from . import buffer as rb
 from . import checkpoint as ck
 from . import config as cfg_mod
-from . import env, episodes, parallel, protocols, results
+from . import env, episodes, interrupt, parallel, protocols, results
 from .agents import algorithm
 from .policy import actor_fn
 from .safety.shield import filter_actions
@@ -199,26 +196,15 @@ def state_layout(sections):
     return mesh, parallel.state_shardings(shapes, mesh)
 
 
-@contextlib.contextmanager
-def _sigint_deferred():
-    """Ctrl-C during a checkpoint write is held until the write ends: interrupted inside it, orbax's
-    writer threads were left half done and the process hung instead of exiting."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    got = []
-    old = signal.signal(signal.SIGINT, lambda *_: got.append(1))
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, old)
-    if got:
-        raise KeyboardInterrupt
-
-
 def train(sections, run_dir: str, resume: bool = False, progress: bool = True, log_every: int = 0) -> TrainState:
     """Run (or continue) a training run in run_dir on every device of every process (parallel.py);
     returns the final state. Process 0 writes the config and the metrics; all write checkpoint shards."""
+    interrupted = []
+    with interrupt.remembered(interrupted):
+        return _train(sections, run_dir, resume, progress, log_every, interrupted)
+
+
+def _train(sections, run_dir, resume, progress, log_every, interrupted) -> TrainState:
     tc = sections["train"]
     mesh, shardings = state_layout(sections)  # before anything compiles: a bad mesh is a config error
     main = parallel.is_main()
@@ -271,13 +257,17 @@ def train(sections, run_dir: str, resume: bool = False, progress: bool = True, l
     segment = make_segment(sections, mesh, shardings, on_progress if progress and not multi else None)
     log_every = log_every or max(tc.segment // 5, 1)
     while (start := iteration()) < tc.iterations:
+        if interrupted:
+            raise KeyboardInterrupt
         ts, metrics = segment(ts)
         if main:
             write_metrics(run_dir, metrics, tc, start, time.perf_counter() - t0, log_every)
             if progress and multi:
                 print(f"{start + tc.segment}/{tc.iterations} it  {time.perf_counter() - t0:.0f} s", flush=True)
-        with _sigint_deferred():
+        with interrupt.deferred():
             ck.save(run_dir, ts, tc.keep_checkpoints)
+    if interrupted:
+        raise KeyboardInterrupt
     if progress and main and not multi:
         print()
     return ts
