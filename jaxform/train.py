@@ -373,4 +373,11 @@ def main(argv=None) -> int:
     return 0
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    if code == 130:
+        # Interrupted while XLA compiles, the interpreter's teardown can crash in a compile thread
+        # (exit 139 after the message); leave at once instead, every stream flushed.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
