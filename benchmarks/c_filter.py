@@ -12,7 +12,6 @@ same inputs: the applied action's max-abs difference (median, p95, max) and the 
 from __future__ import annotations
 
 import argparse
-import ctypes
 import os
 import subprocess
 import sys
@@ -38,7 +37,6 @@ def main():
     from jaxform.safety.closed_loop import filter_inputs
 
     p = env.EnvParams(n_static_min=3, n_static_max=3, max_steps=200)
-    ptr = ctypes.POINTER(ctypes.c_double)
     records = []
     for k in args.iterations:
         fp = FilterParams(mode="certified", iterations=k)
@@ -49,15 +47,14 @@ def main():
             subprocess.run(["make", "-s", "-C", out, f"CFLAGS={args.cflags}"], check=True)
             build_s = time.perf_counter() - t0
             size = os.path.getsize(os.path.join(out, "jaxform_filter_casadi.c"))
-            fn = ctypes.CDLL(os.path.join(out, "libjaxform_filter.so")).jaxform_filter
-        fn.argtypes, fn.restype = [ptr] * 6, ctypes.c_int
+            fn = codegen.load_c(os.path.join(out, "libjaxform_filter.so"))
         m = len(d["x0"])
         a, warm, fallback, secs = np.zeros((m, 2)), d["warm"].copy(), np.zeros(m), np.zeros(m)
         for i in range(m):
             ins = [np.ascontiguousarray(d[key][i]) for key in ("x0", "a_rl", "points", "ranges")]
-            ptrs = [x.ctypes.data_as(ptr) for x in ins] + [warm[i].ctypes.data_as(ptr), a[i].ctypes.data_as(ptr)]
-            t0 = time.perf_counter()
-            fallback[i] = fn(*ptrs)
+            call = codegen.c_args(*ins, warm[i], a[i])
+            t0 = time.perf_counter()  # the call alone, as a robot's loop with its buffers prepared
+            fallback[i] = fn(*call)
             secs[i] = time.perf_counter() - t0
         gap = np.abs(a - d["a_safe"]).max(-1)
         us = secs * 1e6

@@ -11,7 +11,6 @@ and with --render K the GIFs of K episodes per case.
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
@@ -124,8 +123,7 @@ def evaluate_run(run: str, protocol: str = "goal", episodes: Optional[int] = Non
 
 
 def main(argv=None) -> int:
-    ap = cfg_mod.ArgumentParser(prog="python -m jaxform.evaluate", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = cfg_mod.ArgumentParser(prog="python -m jaxform.evaluate", description=__doc__)
     ap.add_argument("run", help="a run directory, or one of: " + ", ".join(CONTROLLERS))
     ap.add_argument("--protocol", default="goal", choices=PROTOCOLS, help="default goal")
     ap.add_argument("--episodes", type=int, default=None, help="per case (default: the paper's count; another adds _episodesN to the output names)")

@@ -9,7 +9,6 @@ ctypes caller (jaxform/deploy_filter.py).
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shutil
@@ -57,8 +56,7 @@ def export(run_dir: str, out: str, seed: int = 0, checkpoint: int | None = None,
 
 
 def main(argv=None) -> int:
-    ap = ArgumentParser(prog="python -m jaxform.export", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = ArgumentParser(prog="python -m jaxform.export", description=__doc__)
     ap.add_argument("run", help="a run directory (python -m jaxform.train wrote it)")
     ap.add_argument("--out", required=True, help="the directory to write (created if missing)")
     ap.add_argument("--seed", type=int, default=0, help="which trained seed (default 0)")

@@ -11,7 +11,6 @@ pieces are reported as "not run", never filled in.
 
 from __future__ import annotations
 
-import argparse
 import glob
 import math
 import os
@@ -306,8 +305,7 @@ def report(root: str, out: str) -> str:
 
 
 def main(argv=None) -> int:
-    ap = ArgumentParser(prog="python -m jaxform.report", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = ArgumentParser(prog="python -m jaxform.report", description=__doc__)
     ap.add_argument("--root", default="runs/repro",
                     help="the runs of benchmarks/reproduce.sh, one directory per agent and stage (default %(default)s)")
     ap.add_argument("--out", default="docs/reproduction.md",

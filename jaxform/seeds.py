@@ -11,7 +11,6 @@ sd over seeds, written with the machine and the command to benchmarks/results/NA
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import os
@@ -175,8 +174,7 @@ def rate(run: str) -> dict:
 
 
 def main(argv=None) -> str:
-    ap = ArgumentParser(prog="python -m jaxform.seeds", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = ArgumentParser(prog="python -m jaxform.seeds", description=__doc__)
     ap.add_argument("what", choices=("training", "sims", "cases", "rate"))
     ap.add_argument("runs", nargs="+")
     ap.add_argument("--name", default=None, help="benchmarks/results/NAME.json (default: seeds_WHAT)")

@@ -11,7 +11,6 @@ Top-down, in execution order:
 
 from __future__ import annotations
 
-import argparse
 import csv
 import os
 import sys
@@ -308,8 +307,7 @@ def _run_stamp() -> str:
 
 
 def main(argv=None) -> int:
-    ap = cfg_mod.ArgumentParser(prog="python -m jaxform.train", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = cfg_mod.ArgumentParser(prog="python -m jaxform.train", description=__doc__)
     ap.add_argument("--config", default=DEFAULT_CONFIG, help="YAML config (default: the repository's configs/smoke.yaml)")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="override one key of the config, after --overlay (repeatable; default: none)")

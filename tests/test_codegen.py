@@ -1,7 +1,6 @@
 """The safety filter as C (jaxform.safety.codegen) against jaxform's own filter, on the inputs it meets
 in closed loop among cylinders and neighbours."""
 
-import ctypes
 import shutil
 import subprocess
 
@@ -58,15 +57,13 @@ def test_paper_mode_sends_the_nmpc_action_unchecked(loop64):
 def test_compiled_c_equals_the_function_and_the_trained_float32_filter(loop64, tmp_path):
     codegen.write_c(FP, P.n_rays, str(tmp_path))
     subprocess.run(["make", "-C", str(tmp_path), "CFLAGS=-O1"], check=True, capture_output=True, timeout=300)
-    fn = ctypes.CDLL(str(tmp_path / "libjaxform_filter.so")).jaxform_filter
-    ptr = ctypes.POINTER(ctypes.c_double)
-    fn.argtypes, fn.restype = [ptr] * 6, ctypes.c_int
+    fn = codegen.load_c(str(tmp_path / "libjaxform_filter.so"))
 
     def c_filter(d):
         a, warm, k = np.zeros((len(d["x0"]), 2)), d["warm"].copy(), []
         for i in range(len(a)):
             args = [np.ascontiguousarray(d[key][i]) for key in ("x0", "a_rl", "points", "ranges")]
-            k.append(fn(*(x.ctypes.data_as(ptr) for x in args[:4]), warm[i].ctypes.data_as(ptr), a[i].ctypes.data_as(ptr)))
+            k.append(fn(*codegen.c_args(*args, warm[i], a[i])))
         return a, warm, np.asarray(k)
 
     a, warm, k = c_filter(loop64)

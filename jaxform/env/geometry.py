@@ -118,7 +118,7 @@ def ray_directions(theta: jax.Array, n_rays: int) -> jax.Array:
     return jnp.stack([c * base[:, 0] - s * base[:, 1], s * base[:, 0] + c * base[:, 1]], -1)
 
 
-def lidar_scan(pose, n_rays, half, circ_c, circ_r, circ_m, seg_a, seg_b, seg_m, r_min, r_max, seg_rect=None) -> jax.Array:
+def lidar_scan(pose, n_rays, half, circ_c, circ_r, circ_m, seg_a, seg_b, seg_m, seg_rect, r_min, r_max) -> jax.Array:
     """(R,) ranges of one robot's scan against the arena, circles (C,) and segments (S,), clipped. seg_rect (S,)
     marks the sides of closed rectangles (inside_rectangle): from inside or on one every ray reads r_min,
     as inside a circle."""
@@ -133,6 +133,5 @@ def lidar_scan(pose, n_rays, half, circ_c, circ_r, circ_m, seg_a, seg_b, seg_m, 
         else:
             for k in range(n):
                 t = jnp.minimum(t, over_rays(ray_shape)(o, dirs, *(x[k] for x in shapes)))
-    if seg_rect is not None:
-        t = jnp.where(inside_rectangle(o, seg_a, seg_b, seg_rect & seg_m), 0.0, t)
+    t = jnp.where(inside_rectangle(o, seg_a, seg_b, seg_rect & seg_m), 0.0, t)
     return jnp.clip(t, r_min, r_max)

@@ -62,7 +62,7 @@ def scan(state: EnvState, p: EnvParams) -> jax.Array:
                                                           + jnp.arange(n))[:, None]  # (N, C+M+N)
     cast = jax.vmap(lidar_scan, in_axes=(0, None, None, None, None, 0, None, None, None, None, None, None))
     return cast(state.pose, p.n_rays, p.arena_half, circ_c, circ_r, base & not_self,
-                o.seg_a, o.seg_b, o.seg_mask, p.lidar_min, p.lidar_max, o.seg_rect)
+                o.seg_a, o.seg_b, o.seg_mask, o.seg_rect, p.lidar_min, p.lidar_max)
 
 
 def nearest_obstacle(pose, ranges, nbr_xy, p: EnvParams):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .. import env
 from ..env.observation import column, perceived_points
@@ -68,8 +69,6 @@ def filter_inputs(key, p: env.EnvParams, fp: FilterParams, n_envs: int, n_steps:
     (E * N * n_steps, k) numpy arrays: x0, a_rl, points (neighbours i-1, i+1, obstacle point; x, y each),
     warm, ranges, and a_safe, warm_next, fallback, changed. An ended environment keeps stepping: its
     states are valid inputs all the same."""
-    import numpy as np
-
     k_reset, k_run = jax.random.split(key)
     keys = jax.random.split(k_reset, n_envs)
     obs, s = jax.vmap(env.reset, (0, None))(keys, p)

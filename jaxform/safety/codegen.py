@@ -18,6 +18,7 @@ C against both.
 
 from __future__ import annotations
 
+import ctypes
 import math
 import os
 
@@ -194,6 +195,20 @@ CFLAGS ?= -O2
 libjaxform_filter.so: jaxform_filter_casadi.c jaxform_filter.c jaxform_filter.h
 \t$(CC) $(CFLAGS) -fPIC -shared -o $@ jaxform_filter_casadi.c jaxform_filter.c -lm
 """
+
+
+def load_c(library: str):
+    """The built `jaxform_filter` entry point of `library` (libjaxform_filter.so) through ctypes: called
+    with six float64 pointers (x0, a_rl, points, ranges, warm, a_safe), returns the fallback or -1."""
+    fn = ctypes.CDLL(library).jaxform_filter
+    fn.argtypes, fn.restype = [ctypes.POINTER(ctypes.c_double)] * 6, ctypes.c_int
+    return fn
+
+
+def c_args(x0, a_rl, points, ranges, warm, a_safe) -> list:
+    """load_c's six arguments from contiguous float64 arrays; warm and a_safe are written in place."""
+    ptr = ctypes.POINTER(ctypes.c_double)
+    return [x.ctypes.data_as(ptr) for x in (x0, a_rl, points, ranges, warm, a_safe)]
 
 
 def write_c(p: FilterParams, n_rays: int, out: str) -> list[str]:
