@@ -97,7 +97,8 @@ def make_iteration(sections, mesh=None):
 
         def one_update(learner, k):
             k_s, k_u = jax.random.split(k)
-            new, m = algo.update(learner, parallel.shard_batch(rb.sample(buf, k_s, ac.batch_size), mesh), k_u, ac, (lo, hi))
+            new, m = algo.update(learner, parallel.shard_batch(rb.sample(buf, k_s, ac.batch_size), mesh), k_u, ac, (lo, hi),
+                                 ts.iteration)
             return jax.tree.map(lambda a, b: jnp.where(ready, a, b), new, learner), m
 
         learner, losses = jax.lax.scan(one_update, ts.learner, jax.random.split(k_upd, tc.updates_per_iteration))
@@ -195,6 +196,20 @@ def state_layout(sections):
     return mesh, parallel.state_shardings(shapes, mesh)
 
 
+def _init_source(tc: TrainConfig):
+    """The sections of train.init_from's run (None without one), checked against this run."""
+    if not tc.init_from:
+        return None
+    if ck.latest_checkpoint(tc.init_from) is None:
+        raise cfg_mod.ConfigError("train.init_from", f"no checkpoint in {tc.init_from}")
+    src = ck.load_sections(tc.init_from)
+    n = src["train"].seeds
+    if n not in (1, tc.seeds):
+        raise cfg_mod.ConfigError("train.init_from", f"{tc.init_from} trained {n} seeds; this run has train.seeds "
+                                  f"{tc.seeds}: they must match, or the source have one")
+    return src
+
+
 def train(sections, run_dir: str, resume: bool = False, progress: bool = True, log_every: int = 0) -> TrainState:
     """Run (or continue) a training run in run_dir on every device of every process (parallel.py);
     returns the final state. Process 0 writes the config and the metrics; all write checkpoint shards."""
@@ -206,6 +221,7 @@ def train(sections, run_dir: str, resume: bool = False, progress: bool = True, l
 def _train(sections, run_dir, resume, progress, log_every, interrupted) -> TrainState:
     tc = sections["train"]
     mesh, shardings = state_layout(sections)  # before anything compiles: a bad mesh is a config error
+    src_sections = _init_source(tc)  # and a bad train.init_from
     main = parallel.is_main()
     if main:
         os.makedirs(run_dir, exist_ok=True)
@@ -213,12 +229,13 @@ def _train(sections, run_dir, resume, progress, log_every, interrupted) -> Train
             yaml.safe_dump(cfg_mod.to_dict(sections), f, sort_keys=False)
     ts = init_seeds(sections, shardings)
     if tc.init_from:
-        src = ck.latest_checkpoint(tc.init_from)
-        if src is None:
-            raise cfg_mod.ConfigError("train.init_from", f"no checkpoint in {tc.init_from}")
         # The source run's own structure (its scenario may have other obstacle slots); only its
-        # agents are taken: stage 2 starts from stage 1's agents (paper V).
-        ts = ts.replace(learner=ck.restore_learner(src, ck.load_sections(tc.init_from), fill=ts.learner))
+        # agents are taken: stage 2 starts from stage 1's agents (paper V). A one-seed source starts
+        # every seed of this run (their stage 2s differ; their stage 1 is shared).
+        learner = ck.restore_learner(ck.latest_checkpoint(tc.init_from), src_sections, fill=ts.learner)
+        learner = jax.tree.map(lambda x, like: np.broadcast_to(x, like.shape) if np.shape(x)[:1] == (1,) else x,
+                               learner, ts.learner)
+        ts = ts.replace(learner=learner)
     prior_wall = 0.0
     iteration = lambda: int(parallel.host(ts.iteration)[0])  # noqa: E731
     if resume:

@@ -102,3 +102,27 @@ def test_critic_learns_terminal_rewards():
     for i in range(400):
         learner, m = upd(learner, jax.random.PRNGKey(i))
     assert float(m["critic_loss"]) < 0.02 * float(m0["critic_loss"])
+
+
+def test_the_entropy_target_follows_its_schedule():
+    c = masac.AgentConfig(target_entropy=-2.0, target_entropy_end=-10.0, target_entropy_iterations=400)
+    for it, want in ((0, -2.0), (100, -4.0), (200, -6.0), (400, -10.0), (10_000, -10.0)):
+        assert float(masac.entropy_target(c, jnp.int32(it))) == pytest.approx(want)
+    assert float(masac.entropy_target(c.replace(target_entropy_iterations=0), 300)) == -2.0
+
+
+def test_an_update_late_in_the_schedule_is_the_update_with_the_final_target():
+    c = masac.AgentConfig(actor_hidden=(32, 32), critic_hidden=16, critic_mlp=(32, 32), target_entropy=-2.0,
+                          target_entropy_end=-10.0, target_entropy_iterations=100)
+    learner = jax.jit(masac.init, static_argnums=(1, 2, 3))(jax.random.PRNGKey(0), c, 3, 52)
+    b, k = batch(), jax.random.PRNGKey(3)
+    upd = jax.jit(lambda learner, c, it: masac.update(learner, b, k, c, BOUNDS, it))
+    late, m = upd(learner, c, jnp.int32(500))
+    final, _ = upd(learner, c.replace(target_entropy=-10.0, target_entropy_iterations=0), jnp.int32(0))
+    early, _ = upd(learner, c, jnp.int32(0))
+    assert float(m["target_entropy"]) == -10.0
+    np.testing.assert_allclose(np.asarray(late.log_alpha), np.asarray(final.log_alpha), rtol=1e-6)
+    # d/d(log alpha) of the temperature loss is (entropy - target): Adam's first moment, (1 - b1) g,
+    # differs by 0.1 x (-2 - -10) between the two ends of the schedule
+    mu = lambda learner: float(learner.alpha_opt[0].mu)  # noqa: E731
+    assert mu(late) - mu(early) == pytest.approx(0.8, rel=1e-5)

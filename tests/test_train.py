@@ -89,16 +89,43 @@ def test_stage_two_starts_from_stage_ones_agents(runs):
     # Another scenario (obstacle slots change the state's structure), the agents of run a; with the
     # warm-up longer than the run no update happens, so the learner is still exactly a's.
     root, a, _, _ = runs
-    s2 = config.load_dict({"env": {"max_steps": 30, "n_static_min": 2, "n_static_max": 2},
-                           "filter": {"iterations": 2},
-                           "agent": {"batch_size": 8, "actor_hidden": [32, 32], "critic_hidden": 16,
-                                     "critic_mlp": [32, 32]},
-                           "train": {"seeds": 2, "envs": 4, "iterations": 2, "segment": 2, "warmup": 10_000,
-                                     "buffer_size": 64, "init_from": str(root / "a")}})
-    ts = train.train(s2, str(root / "stage2"), progress=False)
+    ts = train.train(stage_two(root / "a"), str(root / "stage2"), progress=False)
     for x, y in zip(jax.tree.leaves(a.learner), jax.tree.leaves(ts.learner)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert ts.env_state.obstacles.circle_pos.shape == (2, 4, 2, 2)  # (seeds, E, slots, xy)
+
+
+def stage_two(init_from, seeds=2):
+    """A stage 2 (2 cylinders) from run init_from; no update happens (the warm-up outlasts the run)."""
+    return config.load_dict({"env": {"max_steps": 30, "n_static_min": 2, "n_static_max": 2},
+                             "filter": {"iterations": 2},
+                             "agent": {"batch_size": 8, "actor_hidden": [32, 32], "critic_hidden": 16,
+                                       "critic_mlp": [32, 32]},
+                             "train": {"seeds": seeds, "envs": 4, "iterations": 2, "segment": 2, "warmup": 10_000,
+                                       "buffer_size": 64, "init_from": str(init_from)}})
+
+
+@pytest.mark.xdist_group("runs")
+def test_a_one_seed_stage_one_starts_every_seed_of_stage_two(runs, tmp_path):
+    import yaml
+
+    from jaxform import checkpoint
+
+    root = runs[0]
+    one = tiny_sections(seeds=1)
+    src = train.init_seeds(one)
+    os.makedirs(tmp_path / "s1")
+    (tmp_path / "s1" / "config.yaml").write_text(yaml.safe_dump(config.to_dict(one)))
+    checkpoint.save(str(tmp_path / "s1"), src)
+    ts = train.train(stage_two(tmp_path / "s1"), str(tmp_path / "stage2"), progress=False)  # the program above
+    for x, y in zip(jax.tree.leaves(src.learner), jax.tree.leaves(ts.learner)):
+        assert np.shape(y)[0] == 2
+        for seed in range(2):
+            np.testing.assert_array_equal(np.asarray(x)[0], np.asarray(y)[seed])
+    # Two seeds cannot start three: one line naming the key, before anything is built.
+    with pytest.raises(config.ConfigError, match=r"train.init_from: .* trained 2 seeds; this run has train.seeds 3"):
+        train.train(stage_two(root / "a", seeds=3), str(tmp_path / "bad"), progress=False)
+    assert not os.path.exists(tmp_path / "bad" / "config.yaml")
 
 
 @pytest.mark.xdist_group("runs")

@@ -54,7 +54,7 @@ def explore(learner: Learner, obs, key, c: AgentConfig, bounds):
     return jnp.clip(a + c.explore_std * (hi - lo) * jax.random.normal(key, a.shape), lo, hi)
 
 
-def update(learner: Learner, batch, key, c: AgentConfig, bounds):
+def update(learner: Learner, batch, key, c: AgentConfig, bounds, iteration=0):  # iteration: SAC's schedule only
     actor, critic = networks(c)
     opt = optax.adam(c.lr)
 

@@ -31,6 +31,11 @@ class AgentConfig:
     batch_size: int = struct.field(pytree_node=False, default=128)
     init_alpha: float = 0.2
     target_entropy: float = -2.0  # per robot: minus the action dimension
+    # A schedule: linear from target_entropy to target_entropy_end over the run's first
+    # target_entropy_iterations iterations, then held (0: constant). A low target late in training
+    # brings the sampled actions close to the mean action the robots execute (docs/training.md).
+    target_entropy_end: float = -2.0
+    target_entropy_iterations: int = struct.field(pytree_node=False, default=0)
     explore_std: float = 0.1  # MADDPG: Gaussian exploration noise, as a fraction of the control range
 
 
@@ -66,6 +71,14 @@ def init(key, c: AgentConfig, n_robots: int, obs_dim: int) -> Learner:
     return Learner(pa, pc, target, log_alpha, opt.init(pa), opt.init(pc), opt.init(log_alpha))
 
 
+def entropy_target(c: AgentConfig, iteration) -> jax.Array:
+    """SAC's entropy target at training iteration `iteration` (counted from this run's start)."""
+    if c.target_entropy_iterations == 0:
+        return jnp.asarray(c.target_entropy, jnp.float32)
+    f = jnp.clip(iteration / c.target_entropy_iterations, 0.0, 1.0)
+    return c.target_entropy + f * (c.target_entropy_end - c.target_entropy)
+
+
 def critic_loss(pc, learner: Learner, batch, key, c: AgentConfig, bounds):
     """Soft Bellman error of both critics; next actions from the current actor (no gradient)."""
     actor, critic = networks(c)
@@ -89,8 +102,8 @@ def actor_loss(pa, learner: Learner, batch, key, c: AgentConfig, bounds):
     return jnp.mean(alpha * logp - q), {"entropy": -jnp.mean(logp)}
 
 
-def alpha_loss(log_alpha, entropy, c: AgentConfig):
-    return log_alpha * (entropy - c.target_entropy)
+def alpha_loss(log_alpha, entropy, target):
+    return log_alpha * (entropy - target)
 
 
 def explore(learner: Learner, obs, key, c: AgentConfig, bounds):
@@ -99,9 +112,10 @@ def explore(learner: Learner, obs, key, c: AgentConfig, bounds):
     return sample_action(actor.apply(learner.actor, obs), key, *bounds)[0]
 
 
-def update(learner: Learner, batch, key, c: AgentConfig, bounds):
-    """One SAC update of critics, actor, temperature and targets. batch: obs (B, N, D), action (B, N, 2),
-    reward (B, N), next_obs (B, N, D), done (B,)."""
+def update(learner: Learner, batch, key, c: AgentConfig, bounds, iteration=0):
+    """One SAC update of critics, actor, temperature and targets at training iteration `iteration` (the
+    entropy target's schedule). batch: obs (B, N, D), action (B, N, 2), reward (B, N), next_obs (B, N, D),
+    done (B,)."""
     k_c, k_a = jax.random.split(key)
     opt = optimiser(c)
     (lc, aux_c), gc = jax.value_and_grad(critic_loss, has_aux=True)(learner.critic, learner, batch, k_c, c, bounds)
@@ -110,9 +124,11 @@ def update(learner: Learner, batch, key, c: AgentConfig, bounds):
     (la, aux_a), ga = jax.value_and_grad(actor_loss, has_aux=True)(learner.actor, learner, batch, k_a, c, bounds)
     upd, actor_opt = opt.update(ga, learner.actor_opt, learner.actor)
     learner = learner.replace(actor=optax.apply_updates(learner.actor, upd), actor_opt=actor_opt)
-    lal, gal = jax.value_and_grad(alpha_loss)(learner.log_alpha, jax.lax.stop_gradient(aux_a["entropy"]), c)
+    target = entropy_target(c, iteration)
+    lal, gal = jax.value_and_grad(alpha_loss)(learner.log_alpha, jax.lax.stop_gradient(aux_a["entropy"]), target)
     upd, alpha_opt = opt.update(gal, learner.alpha_opt, learner.log_alpha)
-    target = optax.incremental_update(learner.critic, learner.critic_target, c.tau)
+    critic_target = optax.incremental_update(learner.critic, learner.critic_target, c.tau)
     learner = learner.replace(log_alpha=optax.apply_updates(learner.log_alpha, upd), alpha_opt=alpha_opt,
-                              critic_target=target)
-    return learner, {"critic_loss": lc, "actor_loss": la, "alpha": jnp.exp(learner.log_alpha), **aux_c, **aux_a}
+                              critic_target=critic_target)
+    return learner, {"critic_loss": lc, "actor_loss": la, "alpha": jnp.exp(learner.log_alpha),
+                     "target_entropy": target, **aux_c, **aux_a}
