@@ -1,17 +1,19 @@
 """Safety-filter speed and quality, IPOPT in the same run, and env + filter throughput.
 
-    python benchmarks/filter.py [--batches 1 64 1024 4096] [--iterations 10 20 50] [--exact-iterations 6 10]
-                                [--gated-iterations 6]
+    python benchmarks/filter.py [--batches 1 64 1024 4096] [--solvers fast:10 fast:20 exact:6 gated:6 ...]
     python benchmarks/filter.py --env-filter-only --name filter_env   # only the last figure
 
-- for each solver (`filter.solver`: fast at --iterations, exact at --exact-iterations, gated at
-  --gated-iterations with its default gate), us per robot-solve at each batch and K (T = 20), cold
+- for each of --solvers (SOLVER:K[:KEY=VALUE...], `filter.solver` at K iterations), us per robot-solve at each batch and K (T = 20), cold
   (zero start) and warm (shifted previous solution); the batch is sharded over the CPU cores. The
   gated solver's time depends on its slots, not on how many robots it engages; its quality here is on
   the drawn set, where 69% of the robots are engaged and its groups overflow (docs/safety.md).
-- quality against IPOPT on random instances, warm-started: median and p95 relative cost gap
-  (against the better of a cold IPOPT start and one from the JAX solution) and the fraction of
-  first actions within 2% of the control range; IPOPT's own time per solve.
+- quality against IPOPT on --quality instances drawn from the solver's own closed loop (stage 2, every
+  robot steered at the centroid's target with noise, `closed_loop.filter_inputs(kind="goal")`), among
+  the robot-steps with a neighbour or the obstacle point within 0.5 m, with the warm start the filter
+  had there; the batch is solved whole, so the gated solver's lanes are the closed loop's. IPOPT
+  solves the same problem (`box="penalty"`). Median, p95 and max relative cost gap (against the better
+  of a cold IPOPT start and one from the JAX solution), the fraction of first actions within 2% of
+  the control range, IPOPT's own time per solve.
 - interventions of the paper's filter when every clearance exceeds 0.5 m.
 - env + filter robot-steps/s at batch 4096 in stage 2 (random actions, all through the filter), for
   the fast solver at K = 10 (the paper configs) and K = 20 (the default), with per-environment
@@ -42,15 +44,51 @@ def instances(n, seed, min_dist=0.2):
     return x0.astype("float32"), pts.astype("float32"), a_rl.astype("float32")
 
 
+def closed_loop_quality(fp, n: int, near_m: float = 0.5) -> dict:
+    """The solver `fp` against IPOPT on n robot-steps of its own closed loop with a point within near_m."""
+    import time
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxform import env
+    from jaxform.safety import solve_batch
+    from jaxform.safety.closed_loop import filter_inputs
+    from jaxform.safety.reference import IpoptFilter
+
+    p = env.check_env_params(env.EnvParams(n_robots=3, n_static_min=3, n_static_max=3))
+    fp = fp.replace(mode="paper")  # the NMPC alone: the certified check is not a solver
+    d = filter_inputs(jax.random.PRNGKey(0), p, fp, 64, max(100, -(-4 * n // 192)), kind="goal")
+    x0, a_rl, pts, warm = d["x0"], d["a_rl"], d["points"].reshape(-1, 3, 2), d["warm"].reshape(-1, fp.horizon, 2)
+    near = np.flatnonzero(np.min(np.linalg.norm(pts - x0[:, None, :2], axis=-1), 1) < near_m)
+    pick = np.random.default_rng(0).choice(near, min(n, len(near)), replace=False)
+    f = jax.jit(lambda *v: solve_batch(*v, fp))
+    a, j, _, lanes = f(*(jnp.asarray(v, jnp.float32) for v in (x0, a_rl, pts, warm)))
+    a, j = np.asarray(a), np.asarray(j)
+    ref = IpoptFilter(fp, box="penalty")
+    out = []
+    for i in pick:
+        t0 = time.perf_counter()
+        cold = ref.solve(x0[i], a_rl[i], pts[i])
+        out.append(ref.compare(x0[i], a_rl[i], pts[i], a[i], j[i], cold=cold + (time.perf_counter() - t0,)))
+    gaps = np.array([c.gap for c in out])
+    return {"instances": len(pick), "near_share": len(near) / len(x0), "median_gap": float(np.median(gaps)),
+            "p95_gap": float(np.percentile(gaps, 95)), "max_gap": float(gaps.max()),
+            "first_action_agree": float(np.mean([c.agree for c in out])),
+            "exact_lane_share": float(np.mean(np.asarray(lanes["exact"]))),
+            "overflow_share": float(np.mean(np.asarray(lanes["overflow"]))),
+            "ipopt_us_per_solve": 1e6 * float(np.median([c.cold_s for c in out]))}
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 64, 1024, 4096])
-    ap.add_argument("--iterations", type=int, nargs="+", default=[10, 20, 50], help="K for the fast solver")
-    ap.add_argument("--exact-iterations", type=int, nargs="+", default=[6, 10], help="K for the exact solver")
-    ap.add_argument("--gated-iterations", type=int, nargs="+", default=[6], help="K for the gated solver's exact lane")
+    ap.add_argument("--solvers", nargs="+", default=["fast:10", "fast:20", "fast:50", "exact:6", "exact:10", "gated:6"],
+                    help="SOLVER:K[:KEY=VALUE...] for the solve and IPOPT figures")
     ap.add_argument("--env-filter", nargs="+", default=["fast:10", "fast:20", "exact:10", "gated:6"],
                     help="SOLVER:K[:KEY=VALUE...] for the env + filter figure (exact with shared resets only)")
-    ap.add_argument("--quality", type=int, default=100, help="instances compared with IPOPT per K")
+    ap.add_argument("--quality", type=int, default=1000, help="closed-loop instances compared with IPOPT per solver")
     ap.add_argument("--devices", type=int, default=os.cpu_count())
     ap.add_argument("--env-filter-only", action="store_true", help="skip the solver and IPOPT figures")
     ap.add_argument("--env-filter-batch", type=int, default=4096, help="environments in the env + filter figure")
@@ -66,29 +104,18 @@ def main():
     from jaxform.env.vec import optimistic_step
     from jaxform.safety import FilterParams, shift, solve, solve_batch
     from jaxform.safety.shield import filter_actions
-    if not args.env_filter_only:  # casadi only where IPOPT is compared (a GPU machine may lack it)
-        from jaxform.safety.reference import IpoptFilter
 
     shard = NamedSharding(Mesh(jax.devices(), ("b",)), PartitionSpec("b"))
     records = []
-    runs = [("fast", k) for k in args.iterations] + [("exact", k) for k in args.exact_iterations]
-    runs += [("gated", k) for k in args.gated_iterations]
-    for solver, k in ([] if args.env_filter_only else runs):
-        fp = FilterParams(iterations=k, solver=solver)
+    for spec in ([] if args.env_filter_only else args.solvers):
+        fp = filter_variant(spec)
+        solver, k = fp.solver, fp.iterations
         f = jax.jit(lambda x, a, q, w, fp=fp: solve_batch(x, a, q, w, fp)[:3])  # vmap(solve) but for gated
-        # Quality, warm-started: solve cold, apply a_0, shift, solve at the next state.
-        x0, pts, a_rl = instances(args.quality, seed=k)
-        a_cold, _, _ = f(x0, a_rl, pts, jnp.zeros((args.quality, fp.horizon, 2)))
-        x1 = np.asarray(jax.vmap(env.unicycle, (0, 0, None))(jnp.asarray(x0), a_cold[:, 0], fp.dt))
-        a_jax, j_jax, _ = f(x1, a_rl, pts, jax.vmap(shift)(a_cold))
-        ref = IpoptFilter(fp)
-        out = [ref.compare(x1[i], a_rl[i], pts[i], a_jax[i], j_jax[i]) for i in range(args.quality)]
-        gaps, agree, t_ipopt = [c.gap for c in out], [c.agree for c in out], [c.cold_s for c in out]
-        quality = {"median_gap": float(np.median(gaps)), "p95_gap": float(np.percentile(gaps, 95)),
-                   "first_action_agree": float(np.mean(agree))}
-        ipopt_us = 1e6 * float(np.median(t_ipopt))
-        print(f"{solver} K={k:3d}: median gap {quality['median_gap']:.2e}  p95 gap {quality['p95_gap']:.2e}  "
-              f"first action within 2%: {quality['first_action_agree']:.1%}  (IPOPT {ipopt_us / 1e3:.1f} ms/solve)")
+        quality = closed_loop_quality(fp, args.quality)
+        ipopt_us = quality.pop("ipopt_us_per_solve")
+        print(f"{spec}: median gap {quality['median_gap']:.2e}  p95 {quality['p95_gap']:.2e}  "
+              f"max {quality['max_gap']:.2e}  first action within 2%: {quality['first_action_agree']:.1%}  "
+              f"on {quality['instances']} closed-loop robot-steps near a point  (IPOPT {ipopt_us / 1e3:.1f} ms/solve)")
         for b in args.batches:
             xb, pb, ab = instances(b, seed=b)
             for warm in (False, True):
@@ -103,7 +130,7 @@ def main():
                     inputs = jax.device_put(inputs, shard)
                 _, best = best_time(f, tuple(inputs), repeats=5, reps=max(3, int(4000 / b)))
                 us = best / b * 1e6
-                records.append({"solver": solver, "batch": b, "horizon": fp.horizon, "iterations": k, "warm": warm,
+                records.append({"variant": spec, "solver": solver, "batch": b, "horizon": fp.horizon, "iterations": k, "warm": warm,
                                 "us_per_solve": us, "sharded": sharded,
                                 "ipopt_us_per_solve": ipopt_us, **quality})
                 print(f"  batch {b:5d} {'warm' if warm else 'cold'}: {us:8.2f} us per robot-solve"

@@ -299,3 +299,19 @@ def test_gated_solver_against_ipopt_on_closed_loop_problems():
     # The few engaged problems (24) are where the filter acts: there the exact lane must hold too (the
     # clear lane alone scores a median of 5e-3 and 46% above 1e-2 on them).
     assert np.median(gaps[eng]) <= 1e-4 and np.mean(gaps[eng] > 1e-2) <= 0.1
+
+
+def test_ipopt_with_the_penalty_box_solves_the_jax_filters_own_problem():
+    """Near the state box the hard-constraint reference and the JAX filter's exterior penalty are two
+    problems; with box="penalty" IPOPT's cost is nmpc.cost, evaluated at IPOPT's controls."""
+    x0 = np.array([4.62, 1.0, 0.0])  # facing the x box 3 cm away, asked for full speed
+    a_rl, pts = np.array([0.75, 0.0]), np.array([[3.5, 1.5], [3.5, 0.2], [4.5, -1.0]])
+    u_pen, j_pen, ok = IpoptFilter(P, box="penalty").solve(x0, a_rl, pts)
+    assert ok
+    with jax.enable_x64(True):
+        j_jax = float(cost(jnp.asarray(u_pen, jnp.float64), jnp.asarray(x0), jnp.asarray(a_rl), jnp.asarray(pts), P))
+    assert j_jax == pytest.approx(j_pen, rel=1e-8)
+    u_con, j_con, ok = IpoptFilter(P).solve(x0, a_rl, pts)
+    assert ok and abs(j_con - j_pen) > 1e-3  # the box is active: the two problems differ
+    with pytest.raises(ValueError, match="box"):
+        IpoptFilter(P, box="soft")

@@ -132,3 +132,19 @@ def test_dynamic_obstacles_only_hit_a_robot_that_is_not_moving():
     out = jax.jit(run, static_argnums=(1, 2, 3, 4, 5))(jax.random.PRNGKey(3), p, FP, "random", 32, 200)
     assert not np.any(np.asarray(out["hit_while_moving"]))
     assert not np.any(np.asarray(out["wall"]) | np.asarray(out["robot"]))
+
+
+def test_goal_proposals_are_the_heuristic_with_clipped_noise():
+    """closed_loop.proposals("goal"): within the control box, spread, and centred (in the median, which
+    clipping keeps) on rollout.heuristic_policy's action."""
+    from jaxform.rollout import heuristic_policy
+    from jaxform.safety.closed_loop import proposals
+
+    p = env.EnvParams(n_robots=3)
+    obs, _ = env.reset(jax.random.PRNGKey(0), p)
+    a = np.asarray(jax.vmap(proposals("goal", p), (None, 0))(obs, jax.random.split(jax.random.PRNGKey(1), 4001)))
+    lo, hi = (np.asarray(b) for b in env.action_bounds(p))
+    assert np.all(a >= lo) and np.all(a <= hi)
+    assert np.all(np.std(a, 0) > 0.05)
+    want = np.clip(np.asarray(heuristic_policy(p)(obs)), lo, hi)  # (N, 2)
+    np.testing.assert_allclose(np.median(a, 0), want, atol=0.03)

@@ -13,6 +13,7 @@ import numpy as np
 
 from .. import env
 from ..env.observation import column, perceived_points
+from ..rollout import heuristic_policy
 from .certify import certify
 from .params import FilterParams
 from .shield import filter_actions
@@ -20,7 +21,10 @@ from .shield import filter_actions
 
 def proposals(kind: str, p: env.EnvParams):
     """obs (N, D), key -> (N, 2): 'random' uniform actions, 'adversarial' full speed at the nearest
-    obstacle, 'ram' full speed at the i-1 neighbour, 'still' standing still (a robot waiting)."""
+    obstacle, 'ram' full speed at the i-1 neighbour, 'still' standing still (a robot waiting), 'goal'
+    every robot steered at the centroid's target (rollout.heuristic_policy) with Gaussian noise of a
+    quarter of each control's range: robots that crowd each other and meet the obstacles placed around
+    the target, as a policy's do, where random actions spend their time pinned against the walls."""
     lo, hi = env.action_bounds(p)
 
     def steer(obs, col):
@@ -34,6 +38,9 @@ def proposals(kind: str, p: env.EnvParams):
         return lambda obs, key: steer(obs, "a_nbr_prev")
     if kind == "still":
         return lambda obs, key: jnp.zeros((p.n_robots, 2))
+    if kind == "goal":
+        act = heuristic_policy(p)
+        return lambda obs, key: jnp.clip(act(obs) + 0.25 * (hi - lo) * jax.random.normal(key, (p.n_robots, 2)), lo, hi)
     raise ValueError(kind)
 
 
@@ -63,8 +70,8 @@ def run(key, p: env.EnvParams, fp: FilterParams, kind: str, n_envs: int, n_steps
     return out
 
 
-def filter_inputs(key, p: env.EnvParams, fp: FilterParams, n_envs: int, n_steps: int):
-    """Every robot-step's filter inputs, and the filter's outputs, driving random proposals through
+def filter_inputs(key, p: env.EnvParams, fp: FilterParams, n_envs: int, n_steps: int, kind: str = "random"):
+    """Every robot-step's filter inputs, and the filter's outputs, driving `proposals(kind)` through
     `shield.filter_actions` (in JAX's default dtype: float64 under jax.enable_x64). Returns flat
     (E * N * n_steps, k) numpy arrays: x0, a_rl, points (neighbours i-1, i+1, obstacle point; x, y each),
     warm, ranges, and a_safe, warm_next, fallback, changed. An ended environment keeps stepping: its
@@ -73,12 +80,12 @@ def filter_inputs(key, p: env.EnvParams, fp: FilterParams, n_envs: int, n_steps:
     keys = jax.random.split(k_reset, n_envs)
     obs, s = jax.vmap(env.reset, (0, None))(keys, p)
     warm = jnp.zeros((n_envs, p.n_robots, fp.horizon, 2), obs.dtype)
-    lo, hi = env.action_bounds(p)
+    propose = jax.jit(jax.vmap(proposals(kind, p)))
     filt = jax.jit(lambda pose, o, a, w: filter_actions(fp, p, pose, o, a, w))
     step = jax.jit(jax.vmap(env.step_env, (0, 0, 0, None)), static_argnums=3)
     rows = []
     for k in jax.random.split(k_run, n_steps):
-        a_rl = jax.random.uniform(k, (n_envs, p.n_robots, 2), obs.dtype, lo, hi)
+        a_rl = propose(obs, jax.random.split(k, n_envs)).astype(obs.dtype)
         nbrs, obstacle = jax.vmap(lambda o, x: perceived_points(o, x, p))(obs, s.pose)
         a_safe, warm_next, info = filt(s.pose, obs, a_rl, warm)
         rows.append({"x0": s.pose, "a_rl": a_rl, "points": jnp.concatenate([nbrs, obstacle[:, :, None]], 2),

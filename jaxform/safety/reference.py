@@ -1,7 +1,9 @@
 """The exact reference: the same NMPC in casadi, multiple shooting, solved by IPOPT.
 
 Slow (milliseconds per solve) and host-side; it exists to test the JAX filter against.
-The state box is a hard constraint here, the JAX filter's exterior penalty approximates it.
+The state box is a hard constraint by default; `box="penalty"` gives the JAX filter's own exterior
+penalty instead, the same problem exactly (the solver benchmarks compare on it: with the box active the
+two problems have different solutions, and a gap there is the model's, not the solver's).
 """
 
 from __future__ import annotations
@@ -23,7 +25,9 @@ class Comparison(NamedTuple):
 
 
 class IpoptFilter:
-    def __init__(self, p: FilterParams, tol: float = 1e-10):
+    def __init__(self, p: FilterParams, tol: float = 1e-10, box: str = "constraint"):
+        if box not in ("constraint", "penalty"):
+            raise ValueError(f"box: must be constraint or penalty, got {box!r}")
         t = p.horizon
         opti = ca.Opti()
         x = opti.variable(3, t + 1)
@@ -38,6 +42,10 @@ class IpoptFilter:
             for m in range(3):
                 d = ca.sqrt((x[0, k] - pts[0, m]) ** 2 + (x[1, k] - pts[1, m]) ** 2 + 1e-12)
                 j += p.d * ca.exp(-2.0 * p.exp_scale * d)
+        if box == "penalty":  # nmpc.cost_and_curvature's box_weight * sum relu(|p| - state_box)^2
+            for k in range(1, t + 1):
+                for c in range(2):
+                    j += p.box_weight * ca.fmax(ca.fabs(x[c, k]) - p.state_box, 0) ** 2
         opti.minimize(j)
         opti.subject_to(x[:, 0] == x0)
         for k in range(t):
@@ -46,7 +54,8 @@ class IpoptFilter:
             opti.subject_to(x[2, k + 1] == x[2, k] + u[1, k] * p.dt)
         opti.subject_to(opti.bounded(p.v_min, u[0, :], p.v_max))
         opti.subject_to(opti.bounded(-p.w_max, u[1, :], p.w_max))
-        opti.subject_to(opti.bounded(-p.state_box, x[0:2, 1:], p.state_box))
+        if box == "constraint":
+            opti.subject_to(opti.bounded(-p.state_box, x[0:2, 1:], p.state_box))
         opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "tol": tol, "max_iter": 500,
                                                       "sb": "yes"})
         self.opti, self.x, self.u, self.x0, self.a_rl, self.pts, self.j = opti, x, u, x0, a_rl, pts, j
