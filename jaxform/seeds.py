@@ -105,7 +105,8 @@ def training(run: str, rows: int = 0) -> dict:
 
 SIMS = ("goal", "goal_obstacles", "spath")
 # The columns averaged over seeds, per protocol.
-SPREAD = {"goal": ("success", "collision", "timeout", "stuck"), "goal_obstacles": ("success", "collision", "timeout", "stuck"),
+SPREAD = {"goal": ("success", "collision", "timeout", "stuck", "final_formation_error_m"),
+          "goal_obstacles": ("success", "collision", "timeout", "stuck", "final_formation_error_m"),
           "spath": ("goals_reached", "time_s", "collisions_per_test", "formation_error_m")}
 
 
@@ -147,7 +148,7 @@ def cases(run: str, protocol: str, filt: str, seeds: list, overrides=()) -> dict
         raise SystemExit(f"{run}, {protocol}: {e}") from None
     cases = {}
     for case, rows in per_case:
-        per_seed = {k: [float(r[k]) for r in rows] for k in KEYS}
+        per_seed = {k: [float(r[k]) for r in rows] for k in KEYS + ("final_formation_error_m",) if k in rows[0]}
         cases[case] = {**per_seed, **{f"{k}_mean_sd": (float(np.mean(v)), float(np.std(v))) for k, v in per_seed.items()}}
     return {"run": run, "protocol": protocol, "filter": filt, "agent_seeds": seeds, "overrides": list(overrides),
             "cases": cases}
@@ -210,8 +211,10 @@ def main(argv=None) -> str:
         records = [cases(r, args.protocol, args.filter or "certified", seeds, tags) for r in args.runs]
         for rec in records:
             for case, c in rec["cases"].items():
+                form = c.get("final_formation_error_m_mean_sd")
                 print(f"{rec['run']} | {case} | " + " | ".join(
-                    f"{k} {100 * c[f'{k}_mean_sd'][0]:.1f} ± {100 * c[f'{k}_mean_sd'][1]:.1f}%" for k in KEYS))
+                    f"{k} {100 * c[f'{k}_mean_sd'][0]:.1f} ± {100 * c[f'{k}_mean_sd'][1]:.1f}%" for k in KEYS)
+                      + (f" | final formation {form[0]:.2f} ± {form[1]:.2f} m" if form else ""))
         return write_results(name, records)
     records, spreads = [], []
     for run in args.runs:

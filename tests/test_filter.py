@@ -315,3 +315,20 @@ def test_ipopt_with_the_penalty_box_solves_the_jax_filters_own_problem():
     assert ok and abs(j_con - j_pen) > 1e-3  # the box is active: the two problems differ
     with pytest.raises(ValueError, match="box"):
         IpoptFilter(P, box="soft")
+
+
+def test_the_time_shift_polish_moves_the_switch_from_turning_to_driving():
+    """A robot drawn from the benchmark's closed loop, neighbours 0.4 m and 0.23 m away: turn in place,
+    then drive off. Without the polish the exact solver drives off one step from IPOPT's switching step
+    and costs 2% more; with it, it matches IPOPT (the same problem: box="penalty")."""
+    x0, a_rl = np.array([2.82, -2.59, -2.07]), np.array([0.0, -0.75])
+    pts = np.array([[2.77, -2.2], [2.87, -2.81], [5.0, -2.65]])
+    ref = IpoptFilter(P, box="penalty")
+    gaps = {}
+    for polish in (0, 2):
+        fp = FilterParams(solver="exact", iterations=6, polish=polish)
+        a, j, _ = jax.jit(lambda *v, fp=fp: solve(*v, fp))(*(jnp.asarray(v, jnp.float32) for v in (x0, a_rl, pts)),
+                                                           jnp.zeros((20, 2)))
+        gaps[polish] = ref.compare(x0, a_rl, pts, np.asarray(a), float(j)).gap
+    assert gaps[0] > 1e-2
+    assert gaps[2] < 1e-3

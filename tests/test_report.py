@@ -144,12 +144,14 @@ def test_seeds_sims_on_a_fake_run_directory(tmp_path, capsys):
         seeds.main(["sims", str(tmp_path / "missing")])
     # Two trained seeds: a row each and their mean ± population sd, by hand: success (0.5 + 0.7) / 2 = 0.6,
     # sd 0.1; the S-path is "not run" since no seed has it.
-    (run / "eval" / "goal_paper_seed1.json").write_text(json.dumps({"rows": [dict(row, success=0.7, timeout=0.05)]}))
+    (run / "eval" / "goal_paper_seed1.json").write_text(json.dumps({"rows": [dict(row, success=0.7, timeout=0.05,
+                                                                                   final_formation_error_m=0.6)]}))
     path = seeds.main(["sims", str(run), "--name", str(tmp_path / "seeds"), "--agent-seeds", "0,1"])
     out = capsys.readouterr().out.splitlines()
     assert [x.split(":")[0] for x in out if x.startswith(f"{run}")] == [f"{run}, seed 0", f"{run}, seed 1"]
     sp = json.load(open(path))["spread"][0]
     assert sp["agent_seeds"] == [0, 1] and sp["mean_sd"]["goal"]["success"] == pytest.approx([0.6, 0.1])
+    assert sp["mean_sd"]["goal"]["final_formation_error_m"] == pytest.approx([0.5, 0.1])  # (0.4 + 0.6) / 2
     assert sp["mean_sd"]["spath"] is None
     with pytest.raises(SystemExit, match="agent-seeds"):
         seeds.main(["sims", str(run), "--agent-seeds", "0,x"])
@@ -168,8 +170,9 @@ def test_seeds_cases_by_hand(tmp_path, capsys):
 
     run = tmp_path / "r"
     (run / "eval").mkdir(parents=True)
-    for tag, succ in (("", (0.5, 0.9)), ("_seed1", (0.7, 0.5))):
-        rows = [{"case": c, "success": x, "collision": 0.1, "timeout": 0.9 - x} for c, x in zip(("3 dynamic", "4 dynamic"), succ)]
+    for tag, succ, form in (("", (0.5, 0.9), 0.3), ("_seed1", (0.7, 0.5), 0.5)):
+        rows = [{"case": c, "success": x, "collision": 0.1, "timeout": 0.9 - x, "final_formation_error_m": form}
+                for c, x in zip(("3 dynamic", "4 dynamic"), succ)]
         (run / "eval" / f"more_obstacles_certified{tag}_filter.solver=exact.json").write_text(json.dumps({"rows": rows}))
     (run / "config.yaml").write_text("env: {}\n")
     args = ["cases", str(run), "--protocol", "more_obstacles", "--set", "filter.solver=exact", "--name", str(tmp_path / "cs")]
@@ -178,7 +181,9 @@ def test_seeds_cases_by_hand(tmp_path, capsys):
     assert rec["cases"]["3 dynamic"]["success_mean_sd"] == pytest.approx([0.6, 0.1])
     assert rec["cases"]["4 dynamic"]["success_mean_sd"] == pytest.approx([0.7, 0.2])
     assert rec["cases"]["4 dynamic"]["timeout"] == pytest.approx([0.0, 0.4])
-    assert "| 3 dynamic | success 60.0 ± 10.0%" in capsys.readouterr().out
+    assert rec["cases"]["3 dynamic"]["final_formation_error_m_mean_sd"] == pytest.approx([0.4, 0.1])
+    out = capsys.readouterr().out
+    assert "| 3 dynamic | success 60.0 ± 10.0%" in out and "| final formation 0.40 ± 0.10 m" in out
     with pytest.raises(SystemExit, match=r"seed\(s\) \[2\]"):
         seeds.main(args + ["--agent-seeds", "0,2"])
 

@@ -11,8 +11,9 @@ Warm start: the previous solution shifted by one. Three solvers (`filter.solver`
 fixed-iteration and static-shaped, so they jit and vmap over robots and envs:
 - fast: K Nesterov steps, each a gradient step scaled by a diagonal Gauss-Newton preconditioner and
   projected onto the control box;
-- exact: escape starts (the problem has a spurious "stop" KKT point), safeguarded Nesterov steps and
-  a projected Newton-CG polish. It matches IPOPT in the tail too, at ~2x the cost (docs/safety.md);
+- exact: escape starts (the problem has a spurious "stop" KKT point), safeguarded Nesterov steps, a
+  projected Newton-CG polish and a time-shift polish of the switch from turning to driving. It matches
+  IPOPT in the tail too, at ~2x the cost (docs/safety.md);
 - gated: the exact solver for the robots with a point within `gate` m, compacted into a fixed share of
   each group of robots (`solve_batch`), and a few full fast steps for the rest, which are nearly
   quadratic problems. Exact quality where the filter acts, at a fraction of its cost.
@@ -254,6 +255,20 @@ def screened_starts(warm, a_rl, x0, points, p: FilterParams) -> jax.Array:
     return pick("mc,ctk->mtk", cheapest(j, m), starts)
 
 
+def shift_polish(a, x0, a_rl, points, p: FilterParams) -> jax.Array:
+    """The cheapest of a (T, 2) and its tail moved one step later and one step earlier, each given
+    `p.polish` safeguarded steps. A turn-in-place-then-drive solution's switching step is a choice
+    among local minima that first-order and projected Newton steps cannot move (v sits at its bound up
+    to it); IPOPT's better solution was that manoeuvre one step shifted (docs/safety.md)."""
+    tail = a[1:]
+    later = jnp.concatenate([a[:1], tail[:1], tail[:-1]])
+    earlier = jnp.concatenate([a[:1], tail[1:], tail[-1:]])
+    cands = jax.vmap(lambda c: iterate(c, x0, a_rl, points, p, p.polish))(jnp.stack([later, earlier]))
+    every = jnp.concatenate([a[None], cands])  # (3, T, 2)
+    j = jax.vmap(lambda c: cost_value(c, x0, a_rl, points, p))(every)
+    return pick("c,ctk->tk", cheapest(j, 1)[0], every)
+
+
 def solve(x0, a_rl, points, warm, p: FilterParams):
     """Solve one robot's NMPC from `warm` (T, 2). Returns (a (T, 2), cost, residual).
 
@@ -261,8 +276,8 @@ def solve(x0, a_rl, points, warm, p: FilterParams):
     - "fast": K projected Nesterov steps from the warm start, preconditioned at the start iterate.
       What every training in docs/ used; converges in the median, not in the tail (docs/safety.md).
     - "exact": the `screened` cheapest escape starts get `screen` safeguarded steps each, the best
-      `starts` of them the remaining K - screen, the best of those `newton` projected Newton-CG steps.
-      Matches IPOPT.
+      `starts` of them the remaining K - screen, the best of those `newton` projected Newton-CG steps,
+      then `shift_polish` (`polish` steps; 0: none). Matches IPOPT.
     """
     if p.solver == "gated":  # one robot: its own exact slot
         return jax.tree.map(lambda v: v[0], solve_batch(x0[None], a_rl[None], points[None], warm[None], p)[:3])
@@ -283,6 +298,8 @@ def solve(x0, a_rl, points, warm, p: FilterParams):
             a = jax.vmap(lambda a: iterate(a, x0, a_rl, points, p, p.iterations - p.screen))(best)
             a = a[jnp.argmin(jax.vmap(lambda s: cost_value(s, x0, a_rl, points, p))(a))]
         a = newton_cg(a, x0, a_rl, points, p)
+        if p.polish:
+            a = shift_polish(a, x0, a_rl, points, p)
     j, g = jax.value_and_grad(cost)(a, x0, a_rl, points, p)
     # Projected-gradient residual: zero exactly at a KKT point of the box-constrained problem.
     residual = jnp.max(jnp.abs(a - jnp.clip(a - g, lo, hi)))

@@ -26,6 +26,7 @@ class FilterParams:
     starts: int = struct.field(pytree_node=False, default=1)  # best starts that get the remaining steps
     newton: int = struct.field(pytree_node=False, default=2)  # projected Newton-CG steps at the end
     cg_iterations: int = struct.field(pytree_node=False, default=5)  # CG iterations per Newton step
+    polish: int = struct.field(pytree_node=False, default=2)  # steps on the +-1-step time shifts (nmpc.shift_polish)
     # --- the gated solver only: exact where a point is within `gate`, fast (clear_*) elsewhere ---
     gate: float = 0.5  # m: a neighbour or the obstacle point this close routes the robot to the exact lane
     clear_iterations: int = struct.field(pytree_node=False, default=4)  # fast steps for the clear robots
@@ -74,6 +75,7 @@ def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParam
     req(p.max_step > 0, "max_step", "must be positive")
     req(p.newton >= 0, "newton", "must be non-negative")
     req(p.cg_iterations >= 1, "cg_iterations", "must be at least 1")
+    req(p.polish >= 0, "polish", "must be non-negative (0: no time-shift polish)")
     req(p.dt > 0, "dt", "must be positive")
     req(len(p.r0) == 2 and min(p.r0) > 0, "r0", "two positive weights (v, w)")
     req(len(p.r) == 2 and min(p.r) >= 0, "r", "two non-negative weights (v, w)")
