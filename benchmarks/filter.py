@@ -7,10 +7,13 @@
   (zero start) and warm (shifted previous solution); the batch is sharded over the CPU cores. The
   gated solver's time depends on its slots, not on how many robots it engages; its quality here is on
   the drawn set, where 69% of the robots are engaged and its groups overflow (docs/safety.md).
-- quality against IPOPT on --quality instances drawn from the solver's own closed loop (stage 2, every
-  robot steered at the centroid's target with noise, `closed_loop.filter_inputs(kind="goal")`), among
-  the robot-steps with a neighbour or the obstacle point within 0.5 m, with the warm start the filter
-  had there; the batch is solved whole, so the gated solver's lanes are the closed loop's. IPOPT
+- quality against IPOPT on --quality instances drawn from the solver's own closed loop in stage 2
+  (`closed_loop.filter_inputs`), among the robot-steps with a neighbour or the obstacle point within
+  0.5 m, with the warm start the filter had there. --closed-loop: `policy`, the committed trained agent
+  (pretrained/, its mean action plus Gaussian noise of 5% of each control's range, so that 64
+  environments from one reset do not move in step); `goal`, every robot steered at the centroid's
+  target with noise (robots pile up at the target: a harder set). The batch is solved whole, so the
+  gated solver's lanes are the closed loop's. IPOPT
   solves the same problem (`box="penalty"`). Median, p95 and max relative cost gap (against the better
   of a cold IPOPT start and one from the JAX solution), the fraction of first actions within 2% of
   the control range, IPOPT's own time per solve.
@@ -44,7 +47,22 @@ def instances(n, seed, min_dist=0.2):
     return x0.astype("float32"), pts.astype("float32"), a_rl.astype("float32")
 
 
-def closed_loop_quality(fp, n: int, near_m: float = 0.5) -> dict:
+def trained_proposals(noise: float = 0.05):
+    """obs (N, D), key -> (N, 2): the committed agent's mean action plus Gaussian noise (a share of each
+    control's range), clipped to the box."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxform import env
+    from jaxform.evaluate import policy_and_sections
+    from jaxform.showcase import CHECKPOINT, PRETRAINED
+
+    act, sections, _ = policy_and_sections(PRETRAINED, checkpoint=CHECKPOINT)
+    lo, hi = env.action_bounds(sections["env"])
+    return lambda obs, key: jnp.clip(act(obs) + noise * (hi - lo) * jax.random.normal(key, (obs.shape[0], 2)), lo, hi)
+
+
+def closed_loop_quality(fp, n: int, near_m: float = 0.5, closed_loop: str = "policy") -> dict:
     """The solver `fp` against IPOPT on n robot-steps of its own closed loop with a point within near_m."""
     import time
 
@@ -59,7 +77,8 @@ def closed_loop_quality(fp, n: int, near_m: float = 0.5) -> dict:
 
     p = env.check_env_params(env.EnvParams(n_robots=3, n_static_min=3, n_static_max=3))
     fp = fp.replace(mode="paper")  # the NMPC alone: the certified check is not a solver
-    d = filter_inputs(jax.random.PRNGKey(0), p, fp, 64, max(100, -(-4 * n // 192)), kind="goal")
+    kind = trained_proposals() if closed_loop == "policy" else closed_loop
+    d = filter_inputs(jax.random.PRNGKey(0), p, fp, 64, 200, kind=kind)
     x0, a_rl, pts, warm = d["x0"], d["a_rl"], d["points"].reshape(-1, 3, 2), d["warm"].reshape(-1, fp.horizon, 2)
     near = np.flatnonzero(np.min(np.linalg.norm(pts - x0[:, None, :2], axis=-1), 1) < near_m)
     pick = np.random.default_rng(0).choice(near, min(n, len(near)), replace=False)
@@ -73,7 +92,7 @@ def closed_loop_quality(fp, n: int, near_m: float = 0.5) -> dict:
         cold = ref.solve(x0[i], a_rl[i], pts[i])
         out.append(ref.compare(x0[i], a_rl[i], pts[i], a[i], j[i], cold=cold + (time.perf_counter() - t0,)))
     gaps = np.array([c.gap for c in out])
-    return {"instances": len(pick), "near_share": len(near) / len(x0), "median_gap": float(np.median(gaps)),
+    return {"closed_loop": closed_loop, "instances": len(pick), "near_share": len(near) / len(x0), "median_gap": float(np.median(gaps)),
             "p95_gap": float(np.percentile(gaps, 95)), "max_gap": float(gaps.max()),
             "first_action_agree": float(np.mean([c.agree for c in out])),
             "exact_lane_share": float(np.mean(np.asarray(lanes["exact"]))),
@@ -89,6 +108,8 @@ def main():
     ap.add_argument("--env-filter", nargs="+", default=["fast:10", "fast:20", "exact:10", "gated:6"],
                     help="SOLVER:K[:KEY=VALUE...] for the env + filter figure (exact with shared resets only)")
     ap.add_argument("--quality", type=int, default=1000, help="closed-loop instances compared with IPOPT per solver")
+    ap.add_argument("--closed-loop", choices=("policy", "goal"), default="policy",
+                    help="what drives the closed loop the instances come from (default: the committed agent)")
     ap.add_argument("--devices", type=int, default=os.cpu_count())
     ap.add_argument("--env-filter-only", action="store_true", help="skip the solver and IPOPT figures")
     ap.add_argument("--env-filter-batch", type=int, default=4096, help="environments in the env + filter figure")
@@ -111,7 +132,7 @@ def main():
         fp = filter_variant(spec)
         solver, k = fp.solver, fp.iterations
         f = jax.jit(lambda x, a, q, w, fp=fp: solve_batch(x, a, q, w, fp)[:3])  # vmap(solve) but for gated
-        quality = closed_loop_quality(fp, args.quality)
+        quality = closed_loop_quality(fp, args.quality, closed_loop=args.closed_loop)
         ipopt_us = quality.pop("ipopt_us_per_solve")
         print(f"{spec}: median gap {quality['median_gap']:.2e}  p95 {quality['p95_gap']:.2e}  "
               f"max {quality['max_gap']:.2e}  first action within 2%: {quality['first_action_agree']:.1%}  "

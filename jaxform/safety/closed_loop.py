@@ -70,8 +70,9 @@ def run(key, p: env.EnvParams, fp: FilterParams, kind: str, n_envs: int, n_steps
     return out
 
 
-def filter_inputs(key, p: env.EnvParams, fp: FilterParams, n_envs: int, n_steps: int, kind: str = "random"):
-    """Every robot-step's filter inputs, and the filter's outputs, driving `proposals(kind)` through
+def filter_inputs(key, p: env.EnvParams, fp: FilterParams, n_envs: int, n_steps: int, kind="random"):
+    """Every robot-step's filter inputs, and the filter's outputs, driving `proposals(kind)` (or kind
+    itself, a function obs (N, D), key -> (N, 2), e.g. a trained policy) through
     `shield.filter_actions` (in JAX's default dtype: float64 under jax.enable_x64). Returns flat
     (E * N * n_steps, k) numpy arrays: x0, a_rl, points (neighbours i-1, i+1, obstacle point; x, y each),
     warm, ranges, and a_safe, warm_next, fallback, changed. An ended environment keeps stepping: its
@@ -80,7 +81,7 @@ def filter_inputs(key, p: env.EnvParams, fp: FilterParams, n_envs: int, n_steps:
     keys = jax.random.split(k_reset, n_envs)
     obs, s = jax.vmap(env.reset, (0, None))(keys, p)
     warm = jnp.zeros((n_envs, p.n_robots, fp.horizon, 2), obs.dtype)
-    propose = jax.jit(jax.vmap(proposals(kind, p)))
+    propose = jax.jit(jax.vmap(proposals(kind, p) if isinstance(kind, str) else kind))
     filt = jax.jit(lambda pose, o, a, w: filter_actions(fp, p, pose, o, a, w))
     step = jax.jit(jax.vmap(env.step_env, (0, 0, 0, None)), static_argnums=3)
     rows = []
