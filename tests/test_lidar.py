@@ -171,7 +171,7 @@ def test_ray_primitives_by_hand():
     assert float(ray_segment(o, u, np.array([1.0, 0.5]), np.array([1.0, 1.0]), True)) == np.inf
     assert float(ray_segment(o, u, np.array([1.0, 0.0]), np.array([2.0, 0.0]), True)) == np.inf  # parallel
     assert float(ray_arena(np.array([1.0, 2.0]), u, 5.0)) == pytest.approx(4.0)
-    assert float(ray_arena(np.array([5.0, 2.0]), -u, 5.0)) == 0.0  # on the walls: inside a body
+    assert float(ray_arena(np.array([4.0, 2.0]), -u, 5.0)) == pytest.approx(9.0)  # (on the walls: the scan's test)
     d = np.array([np.cos(np.pi / 4), np.sin(np.pi / 4)], np.float32)
     assert float(ray_arena(np.array([0.0, 0.0]), d, 5.0)) == pytest.approx(5 * np.sqrt(2), rel=1e-6)
 

@@ -65,13 +65,13 @@ def ray_segment(o: jax.Array, u: jax.Array, a: jax.Array, b: jax.Array, mask: ja
 
 
 def ray_arena(o: jax.Array, u: jax.Array, half: jax.Array) -> jax.Array:
-    """Distance along the ray from inside the square [-half, half]^2 to its boundary; 0 from on or beyond
-    it (inside the walls)."""
+    """Distance along the ray from inside the square [-half, half]^2 to its boundary (a sensor on or
+    beyond it reads r_min: lidar_scan)."""
     # Per axis the exit is at +half for u > 0 and -half for u < 0; a zero component never exits.
     wall = jnp.where(u >= 0.0, half, -half)
     safe_u = jnp.where(u == 0.0, 1.0, u)
     t = jnp.where(u == 0.0, INF, (wall - o) / safe_u)
-    return jnp.where(jnp.any(jnp.abs(o) >= half), 0.0, jnp.maximum(jnp.min(t), 0.0))
+    return jnp.maximum(jnp.min(t), 0.0)
 
 
 # --- one point against one shape: clearance to the body surface ----------------------------
@@ -133,5 +133,8 @@ def lidar_scan(pose, n_rays, half, circ_c, circ_r, circ_m, seg_a, seg_b, seg_m, 
         else:
             for k in range(n):
                 t = jnp.minimum(t, over_rays(ray_shape)(o, dirs, *(x[k] for x in shapes)))
-    t = jnp.where(inside_rectangle(o, seg_a, seg_b, seg_rect & seg_m), 0.0, t)
+    # Once per scan, not per ray: the same test inside ray_arena made the stage-2 env 7x slower (XLA
+    # fused the scan worse; 89k against 652k robot-steps/s at batch 4096, docs/notes.md).
+    inside = inside_rectangle(o, seg_a, seg_b, seg_rect & seg_m) | jnp.any(jnp.abs(o) >= half)
+    t = jnp.where(inside, 0.0, t)
     return jnp.clip(t, r_min, r_max)
