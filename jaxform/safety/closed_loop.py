@@ -23,8 +23,8 @@ def proposals(kind: str, p: env.EnvParams):
     """obs (N, D), key -> (N, 2): 'random' uniform actions, 'adversarial' full speed at the nearest
     obstacle, 'ram' full speed at the i-1 neighbour, 'still' standing still (a robot waiting), 'goal'
     every robot steered at the centroid's target (rollout.heuristic_policy) with Gaussian noise of a
-    quarter of each control's range: robots that crowd each other and meet the obstacles placed around
-    the target, as a policy's do, where random actions spend their time pinned against the walls."""
+    quarter of each control's range: robots that meet the obstacles placed around the target and pile
+    up there, a harder set than a trained policy's (random actions sit pinned against the walls)."""
     lo, hi = env.action_bounds(p)
 
     def steer(obs, col):
