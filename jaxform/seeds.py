@@ -113,12 +113,13 @@ SPREAD = {"goal": ("success", "collision", "timeout", "stuck", "final_formation_
 def sims(run: str, filt: str, agent_seed: int = 0, overrides=()) -> dict:
     """One trained seed's cells of the paper's table sims, its budget and its shaping weights."""
     res = {p: read_eval(run, p, filt, agent_seed, overrides) for p in SIMS}
-    with open(os.path.join(run, "config.yaml")) as f:
-        env = yaml.safe_load(f).get("env", {})
+    cfg = os.path.join(run, "config.yaml")
+    trained = os.path.exists(cfg)  # a controller's directory (ROOT/dmpc) has evaluations only
+    env = yaml.safe_load(open(cfg)).get("env", {}) if trained else {}
     shaping = ("w_progress", "w_formation_progress", "w_formation")  # a key the config omits has its default
     return {"run": run, "agent_seed": agent_seed, "filter": filt, "overrides": list(overrides),
-            "training": training_summary(run),
-            "shaping": {k: env.get(k, getattr(EnvParams(), k)) for k in shaping},
+            "training": training_summary(run) if trained else None,
+            "shaping": {k: env.get(k, getattr(EnvParams(), k)) for k in shaping} if trained else None,
             "cells": sims_cells(*res.values()),
             "rows": {p: (r["rows"][0] if r else None) for p, r in res.items()}}
 
@@ -187,7 +188,9 @@ def main(argv=None) -> str:
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="sims, cases: read the evaluations run with these --set overrides")
     args = ap.parse_args(argv)
-    missing = [r for r in args.runs if not os.path.exists(os.path.join(r, "config.yaml"))]
+    # sims also reads a controller's evaluations (ROOT/dmpc: evaluated, not trained)
+    missing = [r for r in args.runs if not os.path.exists(os.path.join(r, "config.yaml"))
+               and not (args.what == "sims" and os.path.isdir(os.path.join(r, "eval")))]
     if missing:
         raise SystemExit(f"not a training run (no config.yaml): {', '.join(missing)}")
     name = args.name or f"seeds_{args.what}"

@@ -285,3 +285,59 @@ def test_final_formation_error_of_a_scripted_episode():
         assert float(rec["final_formation_error"][e]) == pytest.approx(err[(3 * length) // 4:].mean(), abs=1e-4)
         assert abs(err.mean() - err[(3 * length) // 4:].mean()) > 1e-3  # the test can tell them apart
     assert row["final_formation_error_m"] == pytest.approx(float(np.mean(rec["final_formation_error"])))
+
+
+def test_dmpc_first_step_limit_by_hand():
+    # One return dead ahead at 0.30 m: half the gap to 0.15 + 0.01 m is 0.07 m, i.e. v = 0.7 m/s; the same
+    # return at bearing 60 deg (cos 1/2) allows twice that, capped at v_max; a return behind limits nothing.
+    from jaxform.agents.dmpc import DMPCConfig, first_step_speed_limit
+    c = DMPCConfig()
+    base = np.zeros(protocols.env.observation.obs_dim(P), np.float32)
+    base[: P.n_rays] = P.lidar_max
+
+    def limit(ray, r):
+        o = base.copy()
+        o[ray] = r
+        return float(first_step_speed_limit(jnp.asarray(o), P, c))
+
+    assert limit(0, 0.30) == pytest.approx(0.7, abs=1e-5)
+    assert limit(0, 0.16) == 0.0  # at the margin: stand still
+    sixty = P.n_rays // 6  # 40 rays: ray 6 is at 54 deg; use its cosine
+    cos = np.cos(2 * np.pi * sixty / P.n_rays)
+    assert limit(sixty, 0.20) == pytest.approx(min(0.5 * 0.04 / (P.dt * cos), P.v_max), abs=1e-5)
+    assert limit(P.n_rays // 2, 0.16) == P.v_max
+
+
+def test_dmpc_first_step_limit_keeps_every_return_half_its_gap():
+    # Exact geometry: after the capped step v dt along the heading, every return is still at least
+    # r - gap / 2 away, and the cap is tight (some return at equality) unless it is v_max.
+    from jaxform.agents.dmpc import DMPCConfig, first_step_speed_limit
+    c = DMPCConfig()
+    rng = np.random.default_rng(0)
+    phi = np.arange(P.n_rays) * 2 * np.pi / P.n_rays
+    for _ in range(50):
+        o = np.zeros(protocols.env.observation.obs_dim(P), np.float32)
+        o[: P.n_rays] = rng.uniform(P.lidar_min, 1.0, P.n_rays)
+        v = float(first_step_speed_limit(jnp.asarray(o), P, c))
+        r = o[: P.n_rays].astype(np.float64)
+        pts = r[:, None] * np.stack([np.cos(phi), np.sin(phi)], -1)
+        after = np.linalg.norm(pts - [v * P.dt, 0.0], axis=-1)
+        need = r - 0.5 * np.maximum(r - (P.collision_dist + c.hard_margin), 0.0)
+        assert np.all(after >= need - 1e-5)
+        slack = (r - v * P.dt * np.cos(phi)) - need
+        assert v == pytest.approx(P.v_max) or np.min(slack[np.cos(phi) > 0]) == pytest.approx(0.0, abs=1e-4)
+
+
+def test_dmpc_does_not_collide_where_its_penalty_alone_did(monkeypatch):
+    # The first 16 single-goal trials of seed 0: with the horizon's penalty alone, robots drive through
+    # each other's zone at full speed (3 of them collided when this was written); the first-step
+    # constraint turns those into stops.
+    from jaxform.agents import dmpc
+    case = protocols.cases("goal", P, 16, 200)[0]
+
+    def outcomes():
+        return np.asarray(episodes.case_records(dmpc.controller(P), case, OFF, 0, 0)["outcome"])
+
+    assert not np.any(outcomes() == episodes.COLLISION)
+    monkeypatch.setattr(dmpc, "first_step_speed_limit", lambda obs, p, c: jnp.float32(p.v_max))
+    assert np.any(outcomes() == episodes.COLLISION)  # the scenario does test the constraint

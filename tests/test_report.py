@@ -142,6 +142,14 @@ def test_seeds_sims_on_a_fake_run_directory(tmp_path, capsys):
     assert doc["machine"]["jax"] and doc["command"].startswith("python")
     with pytest.raises(SystemExit, match="no config.yaml"):
         seeds.main(["sims", str(tmp_path / "missing")])
+    # A controller's directory (ROOT/dmpc) has evaluations but no training: its cells, no budget or shaping.
+    (tmp_path / "dmpc" / "eval").mkdir(parents=True)
+    (tmp_path / "dmpc" / "eval" / "goal_off.json").write_text(json.dumps({"rows": [row]}))
+    doc = json.load(open(seeds.main(["sims", str(tmp_path / "dmpc"), "--filter", "off", "--name", str(tmp_path / "d")])))
+    assert doc["records"][0]["rows"]["goal"]["success"] == 0.5 and doc["records"][0]["training"] is None
+    assert doc["records"][0]["shaping"] is None
+    with pytest.raises(SystemExit, match="no config.yaml"):
+        seeds.main(["training", str(tmp_path / "dmpc")])
     # Two trained seeds: a row each and their mean ± population sd, by hand: success (0.5 + 0.7) / 2 = 0.6,
     # sd 0.1; the S-path is "not run" since no seed has it.
     (run / "eval" / "goal_paper_seed1.json").write_text(json.dumps({"rows": [dict(row, success=0.7, timeout=0.05,

@@ -10,6 +10,14 @@ neighbours, with a quadratic penalty inside d_safe of the neighbours and of the 
 Neighbours, target and obstacle are held fixed over the horizon (T = 30, the authors' DMPC).
 It reuses the filter's solver (`safety.nmpc`): single shooting, projected Nesterov steps with the
 diagonal Gauss-Newton preconditioner, started each step from "head for the target" held over T.
+
+The paper's DMPC has collision constraints; a penalty alone collided in 7.6% of trials, because a
+penalty summed over the horizon pays a robot to drive fast through a neighbour's zone and out of it
+(the cost of standing inside it for 3 s is larger). So the first control is also held to a hard
+constraint, `first_step_speed_limit`: toward every lidar return a robot may close at most half the
+gap to the collision distance in one step. Two robots that both obey it close at most the whole gap,
+so no robot-robot, wall or static-obstacle collision can happen between the rays' hits (a moving
+obstacle does not obey it).
 `controller(p, c)` returns act(obs (N, D)) -> (N, 2), the interface of a learned policy.
 """
 
@@ -35,6 +43,7 @@ class DMPCConfig:
     q_avoid: float = 10000.0
     d_safe: float = 0.5  # m between centres: the collision distance 0.255 + room to stop
     step: float = 0.5
+    hard_margin: float = 0.01  # m kept beyond collision_dist by the first-step constraint
 
 
 def local_points(obs, p: EnvParams):
@@ -76,7 +85,22 @@ def solve_one(obs, p: EnvParams, c: DMPCConfig):
     grad = jax.grad(cost)
     a = projected_nesterov(lambda y: grad(y, goal, nbrs, obstacle, d_ref, c, p.dt), a0, scale, lo, hi,
                            c.iterations)
-    return a[0], a
+    first = a[0].at[0].set(jnp.minimum(a[0, 0], first_step_speed_limit(obs, p, c)))
+    return first, a.at[0].set(first)
+
+
+def first_step_speed_limit(obs, p: EnvParams, c: DMPCConfig):
+    """The largest v for which no lidar return comes closer than half its gap to collision_dist.
+
+    A robot moves v dt along its heading (Euler), so the distance to a point at range r and bearing phi
+    becomes at least r - v dt cos(phi). Half the gap r - (collision_dist + margin) per robot keeps two
+    robots that close in on each other apart; v = 0 is always allowed.
+    """
+    ranges = obs[: p.n_rays]  # (R,)
+    cos = jnp.cos(jnp.arange(p.n_rays) * (2.0 * jnp.pi / p.n_rays))
+    gap = jnp.maximum(ranges - (p.collision_dist + c.hard_margin), 0.0)
+    cap = jnp.where(cos > 1e-6, 0.5 * gap / (p.dt * jnp.maximum(cos, 1e-6)), jnp.inf)
+    return jnp.clip(jnp.min(cap), p.v_min, p.v_max)
 
 
 def controller(p: EnvParams, c: DMPCConfig = DMPCConfig()):
