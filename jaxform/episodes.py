@@ -55,7 +55,7 @@ def closed_loop_step(act: Callable, p: env.EnvParams, fp) -> Callable:
         a_rl = act(obs)  # (N, 2)
         a, warm, finfo = filter_actions(fp, p, s.pose, obs, a_rl, warm)
         obs2, s2, reward, term, trunc, info = env.step(key, s, a, p, a_rl)
-        out = {"obs": obs, "state": s, "finfo": finfo, "reward": reward, "term": term,
+        out = {"obs": obs, "state": s, "action": a, "finfo": finfo, "reward": reward, "term": term,
                "done": term | trunc, "info": info, "next_state": s2}
         return (obs2, s2, warm), out
 
@@ -79,6 +79,14 @@ def final_quarter_mean(x: jax.Array, length: jax.Array) -> jax.Array:
     return jnp.sum(jnp.where(last, x, 0.0)) / jnp.maximum(jnp.sum(last), 1)
 
 
+def passive_collision(info: dict, action: jax.Array, p: env.EnvParams) -> jax.Array:
+    """A collision in which every robot that collided was at rest (v = 0: a robot turning in place does not
+    move its disc), i.e. something else moved into it: passive safety does not rule these out."""
+    hit = info["collision_wall"] | info["collision_obstacle"] | info["collision_robot"]  # (N,)
+    at_rest = jnp.clip(action[:, 0], p.v_min, p.v_max) <= 0.0  # (N,), as the env applies it
+    return jnp.any(hit) & jnp.all(at_rest | ~hit)
+
+
 def run_episodes(keys, act: Callable, p: env.EnvParams, fp, steps: int, path_tests: bool = False):
     """Per-episode records (each (E,)) of `act` under filter `fp`, one episode per key of keys (E,), up to
     each episode's first end."""
@@ -87,7 +95,7 @@ def run_episodes(keys, act: Callable, p: env.EnvParams, fp, steps: int, path_tes
         carry, k_steps = episode_start(k, pp, fp)
         step = closed_loop_step(act, pp, fp)
         rec = {"outcome": jnp.int32(0), "length": jnp.int32(0), "goals": jnp.int32(0), "target_timeouts": jnp.int32(0),
-               "hit": jnp.int32(0), "stuck": False, "formation_error": 0.0, "interventions": 0.0, "min_clearance": jnp.inf, "return": 0.0}
+               "hit": jnp.int32(0), "passive": False, "stuck": False, "formation_error": 0.0, "interventions": 0.0, "min_clearance": jnp.inf, "return": 0.0}
 
         def body(c, kk):
             carry, active, rec = c
@@ -100,6 +108,7 @@ def run_episodes(keys, act: Callable, p: env.EnvParams, fp, steps: int, path_tes
                    "goals": jnp.where(end, info["goals"], rec["goals"]),
                    "hit": jnp.where(end, sum(jnp.any(info[f"collision_{k}"]).astype(jnp.int32) << i
                                              for i, k in enumerate(HIT_KINDS)), rec["hit"]),
+                   "passive": jnp.where(end, passive_collision(info, o["action"], pp), rec["passive"]),
                    "target_timeouts": jnp.where(end, info["path_timeouts"], rec["target_timeouts"]),
                    "stuck": rec["stuck"] | (active & info["stuck"]),  # at some point, ended by it or not
                    "formation_error": rec["formation_error"] + active * info["formation_error"],
@@ -135,6 +144,9 @@ def summarise(case: Case, rec: dict) -> dict:
            # What the collisions touched, as fractions of all episodes (one collision can touch two kinds).
            **{f"collision_{k}": float(np.mean((out == COLLISION) & (r["hit"] >> i & 1 == 1)))
               for i, k in enumerate(HIT_KINDS)},
+           # Collisions in which the robots that collided were at rest (hit by a moving obstacle) and the rest.
+           "collision_passive": float(np.mean((out == COLLISION) & r["passive"])),
+           "collision_active": float(np.mean((out == COLLISION) & ~r["passive"])),
            "formation_error_m": float(np.mean(r["formation_error"])),
            "formation_error_std_m": float(np.std(r["formation_error"])),
            "final_formation_error_m": float(np.mean(r["final_formation_error"])),

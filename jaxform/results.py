@@ -68,7 +68,8 @@ def markdown(result: dict) -> str:
     path = result["protocol"] == "spath"
     head = (["case", "goals reached", "time (s)", "collisions", "formation error (m)", "target timeouts"] if path else
             ["case", "success", "collision", "timeout", "time (s)", "formation error (m)",
-             "final formation error (m)", "min clearance (m)", "collided with: wall / obstacle / robot"])
+             "final formation error (m)", "min clearance (m)", "collided with: wall / obstacle / robot",
+             "collisions at rest"])
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in result["rows"]:
         pct = lambda x: f"{100 * x:.1f}%"  # noqa: E731
@@ -80,6 +81,7 @@ def markdown(result: dict) -> str:
                  [r["case"], pct(r["success"]), pct(r["collision"]), pct(r["timeout"]), time_s,
                   pm(r["formation_error_m"], r["formation_error_std_m"]),
                   pm(r.get("final_formation_error_m", np.nan), r.get("final_formation_error_std_m", np.nan)), f"{r['min_clearance_m']:.3f}",
-                  " / ".join(pct(r.get(f"collision_{k}", float("nan"))) for k in HIT_KINDS)])
+                  " / ".join(pct(r.get(f"collision_{k}", float("nan"))) for k in HIT_KINDS),
+                  pct(r.get("collision_passive", float("nan")))])
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

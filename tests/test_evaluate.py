@@ -341,3 +341,33 @@ def test_dmpc_does_not_collide_where_its_penalty_alone_did(monkeypatch):
     assert not np.any(outcomes() == episodes.COLLISION)
     monkeypatch.setattr(dmpc, "first_step_speed_limit", lambda obs, p, c: jnp.float32(p.v_max))
     assert np.any(outcomes() == episodes.COLLISION)  # the scenario does test the constraint
+
+
+def test_collisions_at_rest_are_told_from_the_others():
+    # By hand: a collision is passive when every robot that collided had v = 0 (turning in place or not).
+    f = np.array([False, False, False])
+    def info(wall=f, obstacle=f, robot=f):
+        return {"collision_wall": jnp.asarray(wall), "collision_obstacle": jnp.asarray(obstacle),
+                "collision_robot": jnp.asarray(robot)}
+    v = lambda *vs: jnp.array([[x, 0.5] for x in vs])  # noqa: E731
+    assert bool(episodes.passive_collision(info(obstacle=[True, False, False]), v(0.0, 0.5, 0.5), P))
+    assert not bool(episodes.passive_collision(info(obstacle=[True, False, False]), v(0.2, 0.0, 0.0), P))
+    assert not bool(episodes.passive_collision(info(robot=[True, True, False]), v(0.0, 0.3, 0.0), P))
+    assert not bool(episodes.passive_collision(info(), v(0.0, 0.0, 0.0), P))
+    assert bool(episodes.passive_collision(info(wall=[False, True, False]), v(0.5, -0.1, 0.5), P))  # clipped to 0
+
+    # In the env: a dynamic cylinder rolls into robots that stand still, then robots drive into a wall.
+    from conftest import make_state
+    p = P.replace(mode="single", n_dynamic_min=1, n_dynamic_max=1)
+    pose = np.array([[0.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, -2.0, 0.0]])
+    s = make_state(p, pose, target=(3.0, 3.0), dynamic=[(0.8, 0.0, 0.2, -0.3, 0.0)])
+    step = jax.jit(lambda k, s, a: env.step(k, s, a, p))
+    for policy, passive in ((stop(p), True), (straight(p), False)):
+        st, hit = s if passive else make_state(p, pose + [[4.6, 0, 0], [0, 0, 0], [0, 0, 0]], target=(3.0, 3.0)), None
+        for t in range(40):
+            a = policy(jnp.zeros((3, 1)))
+            _, st, _, term, _, inf = step(jax.random.PRNGKey(t), st, a)
+            if bool(inf["collision"]):
+                hit = bool(episodes.passive_collision(inf, a, p))
+                break
+        assert hit is passive, f"{'stop' if passive else 'straight'}: {hit}"

@@ -19,6 +19,7 @@ def _four_scored_episodes() -> dict:
     rec = {"outcome": np.array([1, 1, 2, 3]), "length": np.array([100, 300, 50, 500]), "goals": np.zeros(4, int),
            "target_timeouts": np.zeros(4, int), "stuck": np.array([False, False, False, True]),
            "hit": np.array([0, 0, 6, 0]),  # the collision touched an obstacle and a robot
+           "passive": np.array([False, False, False, False]),  # and a robot that moved
            "formation_error": np.array([0.2, 0.4, 1.0, 0.6]), "final_formation_error": np.array([0.1, 0.3, 0.8, 0.4]),
            "interventions": np.zeros(4),
            "min_clearance": np.array([0.3, 0.2, 0.1, 0.5]), "return": np.array([1.0, 2.0, -3.0, 4.0])}
@@ -32,6 +33,7 @@ def test_report_on_a_fake_run_directory(tmp_path):
     row = _four_scored_episodes()
     assert row["success"] == 0.5 and row["collision"] == 0.25 and row["timeout"] == 0.25
     assert (row["collision_wall"], row["collision_obstacle"], row["collision_robot"]) == (0.0, 0.25, 0.25)
+    assert (row["collision_active"], row["collision_passive"]) == (0.25, 0.0)  # the one collision was a moving robot's
     assert row["time_s"] == pytest.approx(20.0) and row["formation_error_m"] == pytest.approx(0.55)
     assert row["final_formation_error_m"] == pytest.approx(0.4)
     for agent, filt in (("ours_stage1", "paper"), ("dmpc", "off")):
