@@ -26,6 +26,9 @@ def export(run_dir: str, out: str, seed: int = 0, checkpoint: int | None = None,
 
     params, sections = ck.load_actor(run_dir, seed, checkpoint)
     p = sections["env"]
+    if p.observe_stuck:  # deploy.py builds the paper's observation; it keeps no stuck counter
+        from .config import ConfigError
+        raise ConfigError("env.observe_stuck", f"{run_dir} observes its stuck counter; the JAX-free policy does not")
     mlp = params["params"]["MLP_0"]
     layers = sorted(mlp, key=lambda k: int(k.split("_")[1]))  # Dense_0, Dense_1, ...
     lo, hi = action_bounds(p)

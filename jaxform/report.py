@@ -36,8 +36,8 @@ SIMS_ROWS = (("Ours", "ours", "paper"), ("Ours, certified filter", "ours", "cert
              ("MADDPG + filter, our agent's budget", "maddpg_filter_full", "paper"),
              ("MASAC, our agent's budget", "masac_full", "off"),
              ("MADDPG, our agent's budget", "maddpg_full", "off"),
-             ("Ours, formation shaping", "ours_fp", "paper"),
-             ("Ours, formation shaping, certified filter", "ours_fp", "certified"))
+             ("Ours, formation shaping from stage 1", "ours_fp", "paper"),
+             ("Ours, formation shaping from stage 1, certified filter", "ours_fp", "certified"))
 # Rows shown only when their agent was trained: our agent at the baselines' budget, baselines at ours,
 # our agent with the formation's shaping term (env.w_formation_progress).
 OPTIONAL_AGENTS = ("ours_q", "masac_filter_full", "maddpg_filter_full", "masac_full", "maddpg_full", "ours_fp")

@@ -196,13 +196,15 @@ def state_layout(sections):
     return mesh, parallel.state_shardings(shapes, mesh)
 
 
-def _init_source(tc: TrainConfig):
+def _init_source(tc: TrainConfig, sections_env):
     """The sections of train.init_from's run (None without one), checked against this run."""
     if not tc.init_from:
         return None
     if ck.latest_checkpoint(tc.init_from) is None:
         raise cfg_mod.ConfigError("train.init_from", f"no checkpoint in {tc.init_from}")
     src = ck.load_sections(tc.init_from)
+    if src["env"].observe_stuck and not sections_env.observe_stuck:
+        raise cfg_mod.ConfigError("env.observe_stuck", f"{tc.init_from} observes its stuck counter; this run must too")
     n = src["train"].seeds
     if n not in (1, tc.seeds):
         raise cfg_mod.ConfigError("train.init_from", f"{tc.init_from} trained {n} seeds; this run has train.seeds "
@@ -221,7 +223,7 @@ def train(sections, run_dir: str, resume: bool = False, progress: bool = True, l
 def _train(sections, run_dir, resume, progress, log_every, interrupted) -> TrainState:
     tc = sections["train"]
     mesh, shardings = state_layout(sections)  # before anything compiles: a bad mesh is a config error
-    src_sections = _init_source(tc)  # and a bad train.init_from
+    src_sections = _init_source(tc, sections["env"])  # and a bad train.init_from
     main = parallel.is_main()
     if main:
         os.makedirs(run_dir, exist_ok=True)
@@ -233,6 +235,7 @@ def _train(sections, run_dir, resume, progress, log_every, interrupted) -> Train
         # agents are taken: stage 2 starts from stage 1's agents (paper V). A one-seed source starts
         # every seed of this run (their stage 2s differ; their stage 1 is shared).
         learner = ck.restore_learner(ck.latest_checkpoint(tc.init_from), src_sections, fill=ts.learner)
+        learner = ck.widen_inputs(learner, ts.learner, at=env.obs_dim(src_sections["env"]))  # env.observe_stuck
         learner = jax.tree.map(lambda x, like: np.broadcast_to(x, like.shape) if np.shape(x)[:1] == (1,) else x,
                                learner, ts.learner)
         ts = ts.replace(learner=learner)

@@ -335,3 +335,19 @@ def test_optimistic_step_shares_resets_among_the_ended_environments():
             np.testing.assert_array_equal(starts[4:7], starts[:3])
     with pytest.raises(ValueError, match="reset_ratio"):
         optimistic_step(key, s0, a, p, 3)
+
+
+def test_the_stuck_counter_as_the_last_column():
+    # env.observe_stuck: the last column is the robot's stuck count / stuck_steps, capped at 1; robots that
+    # stand still count up by one per step, one that drives resets to 0; without the option it is absent.
+    p = env.EnvParams(observe_stuck=True, stuck_ends=False, stuck_steps=4)
+    assert env.obs_dim(p) == env.obs_dim(env.EnvParams()) + 1 == 53
+    with pytest.raises(ValueError, match="observe_stuck"):
+        env.column(env.EnvParams(), "stuck")
+    obs, s = env.reset(jax.random.PRNGKey(0), p)
+    col = env.column(p, "stuck")
+    assert col == 52 and np.all(np.asarray(obs[:, col]) == 0.0)
+    a = jnp.array([[0.0, 0.0], [0.0, 0.5], [0.3, 0.0]])  # still, turning in place, driving
+    for t in range(1, 7):
+        obs, s, *_ = env.step(jax.random.PRNGKey(t), s, a, p)
+        np.testing.assert_allclose(np.asarray(obs[:, col]), [min(t / 4, 1.0), min(t / 4, 1.0), 0.0])

@@ -374,3 +374,34 @@ def test_a_checkpoint_from_another_config_is_one_error_line(runs, tmp_path, caps
     err = capsys.readouterr().err.strip()
     assert "saved with another config" in err and len(err.splitlines()) == 1
     assert sorted(os.listdir(run / "checkpoints")) == ["4"]  # nothing lost
+
+
+@pytest.mark.xdist_group("runs")
+def test_a_stage_two_that_observes_the_stuck_counter_starts_from_one_that_does_not(runs, tmp_path):
+    # env.observe_stuck adds one observation column: the source's kernels that read the observation get
+    # a zero row for it, so the actor and critics compute exactly what they did, whatever the column holds.
+    from jaxform import env, export
+    from jaxform.agents import masac
+
+    root, a, _, _ = runs
+    sec = stage_two(root / "a")
+    sec = config.load_dict(config.to_dict(sec), ["env.observe_stuck=true"])
+    ts = train.train(sec, str(tmp_path / "stage2"), progress=False)
+    p = sec["env"]
+    actor, critic = masac.networks(sec["agent"])
+    obs = jax.random.normal(jax.random.PRNGKey(0), (3, env.obs_dim(p)))  # (N, 53): the last column random
+    act = jax.random.uniform(jax.random.PRNGKey(1), (3, 2))
+    for seed in range(2):
+        old = jax.tree.map(lambda x: x[seed], a.learner)
+        new = jax.tree.map(lambda x: x[seed], ts.learner)
+        np.testing.assert_allclose(actor.apply(new.actor, obs)[0], actor.apply(old.actor, obs[:, :-1])[0], atol=1e-6)
+        np.testing.assert_allclose(critic.apply(new.critic, obs, act), critic.apply(old.critic, obs[:, :-1], act),
+                                   atol=1e-5)
+        assert not np.asarray(new.actor_opt[0].mu["params"]["MLP_0"]["Dense_0"]["kernel"])[-1].any()
+    # The other way round is refused in one line, before anything is built.
+    with pytest.raises(config.ConfigError, match="env.observe_stuck"):
+        train.train(stage_two(tmp_path / "stage2"), str(tmp_path / "bad"), progress=False)
+    assert not os.path.exists(tmp_path / "bad" / "config.yaml")
+    # and the JAX-free export does not build that observation
+    with pytest.raises(config.ConfigError, match="env.observe_stuck"):
+        export.export(str(tmp_path / "stage2"), str(tmp_path / "exp"))

@@ -22,13 +22,17 @@ TAIL = (
 
 
 def obs_dim(p: EnvParams) -> int:
-    return p.n_rays + len(TAIL)
+    return p.n_rays + len(TAIL) + int(p.observe_stuck)
 
 
 def column(p: EnvParams, name: str) -> int:
-    """Index of a named observation column ("lidar_k" or one of TAIL)."""
+    """Index of a named observation column ("lidar_k", one of TAIL, or "stuck" with env.observe_stuck)."""
     if name.startswith("lidar_"):
         return int(name[6:])
+    if name == "stuck":
+        if not p.observe_stuck:
+            raise ValueError("column 'stuck': only with env.observe_stuck")
+        return p.n_rays + len(TAIL)
     return p.n_rays + TAIL.index(name)
 
 
@@ -86,15 +90,16 @@ def observe(state: EnvState, p: EnvParams, ranges: jax.Array):
     target = state.target
     d_ct = safe_norm(centroid(state.pose) - target)
 
-    def one(pose, scan_i, nbrs, prev):
+    def one(pose, scan_i, nbrs, prev, stuck):
         d_n, a_n = relative(pose, nbrs)  # (2,), (2,)
         d_t, a_t = relative(pose, target)
         d_o, a_o = nearest_obstacle(pose, scan_i, nbrs, p)
-        tail = jnp.stack([d_n[0], a_n[0], d_n[1], a_n[1], d_t, a_t, d_ct, d_o, a_o, state.d_ref,
-                          prev[0], prev[1]])
-        return jnp.concatenate([scan_i, tail]), d_o
+        tail = [d_n[0], a_n[0], d_n[1], a_n[1], d_t, a_t, d_ct, d_o, a_o, state.d_ref, prev[0], prev[1]]
+        if p.observe_stuck:
+            tail.append(jnp.minimum(stuck.astype(scan_i.dtype) / p.stuck_steps, 1.0))  # S-paths count on
+        return jnp.concatenate([scan_i, jnp.stack(tail)]), d_o
 
-    return jax.vmap(one)(state.pose, ranges, nbr_xy, state.prev_action)
+    return jax.vmap(one)(state.pose, ranges, nbr_xy, state.prev_action, state.stuck)
 
 
 def perceived_points(obs: jax.Array, pose: jax.Array, p: EnvParams):

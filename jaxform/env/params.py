@@ -51,6 +51,9 @@ class EnvParams:
     # A stuck robot ends the episode (training, single-goal tests); S-paths go on to the next target
     # after target_steps instead, as in the paper's S-path test (evaluate.cases).
     stuck_ends: bool = static(True)
+    # Not in the paper: each robot also observes its stuck counter (steps below stuck_dist / stuck_steps,
+    # the last column). The stuck rule ends episodes on a count the paper's observation does not hold.
+    observe_stuck: bool = static(False)
     max_steps: int = 1500
     target_steps: int = 200  # path mode: steps allowed per target
     min_goal_dist: float = 1.0  # new targets at least this far from the centroid
