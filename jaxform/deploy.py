@@ -6,6 +6,9 @@ as DIR/policy.py beside DIR/actor.npz and DIR/params.json).
     obs = pi.observe(scan, pose, neighbours_xy, target, centroid_xy, d_ref, prev_action)   # (D,)
     v, w = pi.act(obs)                                                                     # (2,)
 
+A run trained with env.observe_stuck also needs `stuck_count=` (the robot's consecutive steps that moved
+it less than stuck_dist, params.json's `stuck_dist` and `stuck_steps`).
+
 `observe` builds one robot's observation (docs/env.md's 52 columns for 40 rays) from what the robot has:
 its lidar scan, its pose, its two ring neighbours' positions, the target, the formation's centroid,
 d_ref and the action it applied last. `act` is the actor's deterministic action (the tanh-squashed mean),
@@ -50,9 +53,10 @@ class Policy:
         pairs = [(tail[0], tail[1]), (tail[2], tail[3]), (tail[7], tail[8])]  # d_nbr_prev, d_nbr_next, d_obs
         return np.array([pose[:2] + d * np.array([np.cos(pose[2] + a), np.sin(pose[2] + a)]) for d, a in pairs])
 
-    def observe(self, scan, pose, neighbours_xy, target, centroid_xy, d_ref, prev_action):
+    def observe(self, scan, pose, neighbours_xy, target, centroid_xy, d_ref, prev_action, stuck_count=None):
         """One robot's observation: scan (R,) ranges from the heading counter-clockwise, pose (x, y, theta),
-        neighbours_xy (2, 2) ring neighbours i-1 and i+1, target (2,), centroid_xy (2,), d_ref, prev_action (2,)."""
+        neighbours_xy (2, 2) ring neighbours i-1 and i+1, target (2,), centroid_xy (2,), d_ref, prev_action (2,);
+        stuck_count only for a run with env.observe_stuck (and then required)."""
         p = self.params
         scan = np.asarray(scan, np.float32)
         pose, nbrs = np.asarray(pose, np.float64), np.asarray(neighbours_xy, np.float64)
@@ -74,4 +78,9 @@ class Policy:
         d_o = float(masked.min())
         a_o = float(rel[masked <= d_o].min()) if d_o < p["lidar_max"] else 0.0
         tail = [d0, a0, d1, a1, dt, at, d_ct, d_o, a_o, d_ref, prev_action[0], prev_action[1]]
+        if p.get("observe_stuck", False) != (stuck_count is not None):
+            raise ValueError("stuck_count: give it exactly when the run observes its stuck counter "
+                             f"(observe_stuck {p.get('observe_stuck', False)})")
+        if stuck_count is not None:
+            tail.append(min(stuck_count / p["stuck_steps"], 1.0))
         return np.concatenate([scan, np.asarray(tail, np.float32)]).astype(np.float32)

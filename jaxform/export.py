@@ -22,13 +22,11 @@ from .config import ArgumentParser
 def export(run_dir: str, out: str, seed: int = 0, checkpoint: int | None = None,
            filter_mode: str | None = None) -> list[str]:
     from . import checkpoint as ck
+    from . import env
     from .env import action_bounds
 
     params, sections = ck.load_actor(run_dir, seed, checkpoint)
     p = sections["env"]
-    if p.observe_stuck:  # deploy.py builds the paper's observation; it keeps no stuck counter
-        from .config import ConfigError
-        raise ConfigError("env.observe_stuck", f"{run_dir} observes its stuck counter; the JAX-free policy does not")
     mlp = params["params"]["MLP_0"]
     layers = sorted(mlp, key=lambda k: int(k.split("_")[1]))  # Dense_0, Dense_1, ...
     lo, hi = action_bounds(p)
@@ -39,7 +37,8 @@ def export(run_dir: str, out: str, seed: int = 0, checkpoint: int | None = None,
     np.savez(paths[0], action_low=np.asarray(lo, np.float32), action_high=np.asarray(hi, np.float32), **arrays)
     with open(paths[1], "w") as f:
         json.dump({"n_rays": p.n_rays, "lidar_min": p.lidar_min, "lidar_max": p.lidar_max,
-                   "neighbour_skip": p.neighbour_skip, "obs_dim": p.n_rays + 12, "dt": p.dt,
+                   "neighbour_skip": p.neighbour_skip, "obs_dim": env.obs_dim(p), "dt": p.dt,
+                   "observe_stuck": p.observe_stuck, "stuck_dist": p.stuck_dist, "stuck_steps": p.stuck_steps,
                    "run": os.path.abspath(run_dir), "seed": seed, "checkpoint": checkpoint}, f, indent=1)
     here = os.path.dirname(os.path.abspath(__file__))
     shutil.copyfile(os.path.join(here, "deploy.py"), paths[2])

@@ -402,6 +402,22 @@ def test_a_stage_two_that_observes_the_stuck_counter_starts_from_one_that_does_n
     with pytest.raises(config.ConfigError, match="env.observe_stuck"):
         train.train(stage_two(tmp_path / "stage2"), str(tmp_path / "bad"), progress=False)
     assert not os.path.exists(tmp_path / "bad" / "config.yaml")
-    # and the JAX-free export does not build that observation
-    with pytest.raises(config.ConfigError, match="env.observe_stuck"):
-        export.export(str(tmp_path / "stage2"), str(tmp_path / "exp"))
+    # The JAX-free policy builds that observation from the stuck count it is given, and acts as the jitted one.
+    import importlib.util
+    import json
+
+    from jaxform import policy
+    export.export(str(tmp_path / "stage2"), str(tmp_path / "exp"), filter_mode="off")
+    spec = importlib.util.spec_from_file_location("deployed", tmp_path / "exp" / "policy.py")
+    deployed = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(deployed)
+    pi = deployed.Policy(str(tmp_path / "exp"))
+    assert json.load(open(tmp_path / "exp" / "params.json"))["obs_dim"] == 53
+    scan_ = np.full(40, 3.5, np.float32)
+    args = (scan_, [0.0, 0.0, 0.0], [[1.0, 0.0], [0.0, 1.0]], [2.0, 2.0], [0.3, 0.3], 1.0, [0.1, 0.0])
+    o = pi.observe(*args, stuck_count=12)
+    assert o.shape == (53,) and o[-1] == pytest.approx(12 / p.stuck_steps)
+    assert pi.observe(*args, stuck_count=99)[-1] == 1.0
+    with pytest.raises(ValueError, match="stuck_count"):
+        pi.observe(*args)
+    np.testing.assert_allclose(pi.act(o), policy.load(str(tmp_path / "stage2"))(jnp.asarray(o)[None])[0], atol=1e-5)
