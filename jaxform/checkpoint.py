@@ -158,15 +158,18 @@ def load_actor(run_dir: str, seed: int = 0, checkpoint: int | None = None):
 
 def widen_inputs(learner, like, at: int):
     """A source learner fitted to `like`'s shapes (stage 2 with env.observe_stuck from a stage 1
-    without it): every leaf one input row short (a kernel that reads the observation, and Adam's
-    moments of it) gets a zero row at `at`, so the networks compute what they did (the new column
-    starts with no weight). Any other mismatch is a ConfigError."""
+    without it): a kernel that reads observations of `at` columns, alone or each followed by an action
+    (actor; attention critic; central critic: its own and every robot's, N + 1 blocks), gets a zero row
+    after each block's observation, as do Adam's moments of it, so the networks compute what they did
+    (the new column starts with no weight). Any other mismatch is a ConfigError."""
     def fit(path, x, ref):
         x = np.asarray(x)
         if x.shape[1:] == tuple(ref.shape[1:]):  # the seed axis may be 1 (a one-seed source)
             return x
-        if x.ndim == len(ref.shape) >= 3 and x.shape[-1] == ref.shape[-1] and x.shape[-2] + 1 == ref.shape[-2]:
-            return np.insert(x, at, 0.0, axis=-2)
+        grow = ref.shape[-2] - x.shape[-2] if x.ndim == len(ref.shape) >= 3 else 0
+        block = x.shape[-2] // grow if grow > 0 else 0
+        if grow > 0 and x.shape[-1] == ref.shape[-1] and block * grow == x.shape[-2] and block in (at, at + 2):
+            return np.insert(x, [j * block + at for j in range(grow)], 0.0, axis=-2)
         raise cfg_mod.ConfigError("train.init_from", f"{jax.tree_util.keystr(path)}: the source has shape "
                                   f"{x.shape[1:]}, this run needs {tuple(ref.shape[1:])}")
 

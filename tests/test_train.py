@@ -421,3 +421,33 @@ def test_a_stage_two_that_observes_the_stuck_counter_starts_from_one_that_does_n
     with pytest.raises(ValueError, match="stuck_count"):
         pi.observe(*args)
     np.testing.assert_allclose(pi.act(o), policy.load(str(tmp_path / "stage2"))(jnp.asarray(o)[None])[0], atol=1e-5)
+
+
+@pytest.mark.xdist_group("runs")
+def test_widening_a_central_critic_and_maddpg(tmp_path):
+    # The central critic reads its own (observation, action) and every robot's: N + 1 blocks, each
+    # widened after its observation; MADDPG's actor and critic alike. Outputs equal, the new column aside.
+    import yaml
+
+    from jaxform import checkpoint, env
+    from jaxform.agents import algorithm
+
+    for algo in ("masac", "maddpg"):
+        agent = {"algorithm": algo, "critic": "central"}
+        one = config.load_dict(config.to_dict(tiny_sections(seeds=1)), [f"agent.{k}={v}" for k, v in agent.items()])
+        src = train.init_seeds(one)
+        os.makedirs(tmp_path / algo)
+        (tmp_path / algo / "config.yaml").write_text(yaml.safe_dump(config.to_dict(one)))
+        checkpoint.save(str(tmp_path / algo), src)
+        sec = config.load_dict(config.to_dict(stage_two(tmp_path / algo, seeds=1)),
+                               ["env.observe_stuck=true"] + [f"agent.{k}={v}" for k, v in agent.items()])
+        ts = train.train(sec, str(tmp_path / f"{algo}_2"), progress=False)
+        mod = algorithm(sec["agent"])
+        actor, critic = mod.networks(sec["agent"])
+        obs = jax.random.normal(jax.random.PRNGKey(0), (3, env.obs_dim(sec["env"])))
+        act = jax.random.uniform(jax.random.PRNGKey(1), (3, 2))
+        old, new = (jax.tree.map(lambda x: x[0], t.learner) for t in (src, ts))
+        np.testing.assert_allclose(critic.apply(new.critic, obs, act), critic.apply(old.critic, obs[:, :-1], act),
+                                   atol=1e-5, err_msg=algo)
+        np.testing.assert_allclose(jax.tree.leaves(actor.apply(new.actor, obs))[0],
+                                   jax.tree.leaves(actor.apply(old.actor, obs[:, :-1]))[0], atol=1e-6, err_msg=algo)
