@@ -8,7 +8,8 @@
 #   SMOKE=1 bash benchmarks/reproduce.sh         # the whole pipeline at a toy budget, to check it first
 #
 # SMOKE=1: 200 iterations per stage, 20 episodes per case, into runs/smoke_repro (docs/ untouched).
-# Full budget, SEEDS=3 JOBS=2, on the 2-core CPU of docs/: ~28-30 h of training, 3-4 h of evaluation.
+# Full budget, SEEDS=3 JOBS=2, on the 2-core CPU of docs/: ~9-10 h of training (estimated from one agent:
+# stage 1 in 47 min alone, stage 2 in 77 min beside another), 3-4 h of evaluation.
 # Stopped at any point, it starts again where it was: finished runs are skipped, interrupted ones resume.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -55,7 +56,7 @@ AGENTS=("ours"
         "masac_filter --set agent.critic=central"
         "maddpg --set agent.algorithm=maddpg --set agent.critic=central --set filter.mode=off"
         "maddpg_filter --set agent.algorithm=maddpg --set agent.critic=central"
-        "ours_fp --set env.w_formation_progress=1000")  # ours with the formation's shaping term (not in the paper)
+        "ours_fp --set env.w_formation_progress=1000")  # the formation's shaping from stage 1 on (ours: stage 2 only)
 JOBS=${JOBS:-1}
 mkdir -p "$ROOT/logs"
 running=0
@@ -70,13 +71,6 @@ for spec in "${AGENTS[@]}"; do
   fi
 done
 wait
-# Beyond the paper: the formation's shaping in stage 2 only, from our unshaped stage 1 (the notes,
-# "Formation shaping": it tightens the S-path formation by 0.2-0.3 m on both stage 1s measured; whether
-# it adds single-goal success or costs it varied with the stage 1 and the seed).
-stage ours_ft_stage2 --config configs/paper_stage2.yaml \
-  --set train.out="$ROOT" --set train.name=ours_ft_stage2 --set train.seeds="$SEEDS" --set train.iterations="$I2" \
-  --set train.init_from="$ROOT/ours_stage1" --set env.w_formation_progress=1000 "${SMOKE_SET[@]}"
-
 ev() { python -m jaxform.evaluate "$@" "${EV_EPISODES[@]}" --skip-existing; }  # an evaluation finished in an earlier sitting is kept
 # The table sims: every trained seed of each agent (the report gives their mean +- sd), GIFs of seed 0.
 evs() { ev "$@"; for s in $(seq 1 $((SEEDS - 1))); do ev "$@" --agent-seed "$s" --render 0; done; }
@@ -91,7 +85,6 @@ for p in goal goal_obstacles spath; do
   evs "$ROOT/masac_filter_stage2" --protocol $p --filter paper
   evs "$ROOT/maddpg_filter_stage2" --protocol $p --filter paper
   ev dmpc --config configs/paper_stage1.yaml --set train.out="$ROOT" --protocol $p --filter off
-  evs "$ROOT/ours_ft_stage2" --protocol $p --filter paper
 done
 # Our other tables with the certified check and with the paper's filter (the report shows both); GIFs of
 # the five configurations (and, above, of an S-path) come from the certified evaluation.
