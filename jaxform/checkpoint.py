@@ -157,14 +157,16 @@ def load_actor(run_dir: str, seed: int = 0, checkpoint: int | None = None):
 
 
 def widen_inputs(learner, like, at: int):
-    """A source learner fitted to `like`'s shapes (stage 2 with env.observe_stuck from a stage 1
-    without it): a kernel that reads observations of `at` columns, alone or each followed by an action
+    """A source learner fitted to `like`'s shapes: a one-seed source broadcast to every seed, and (stage 2
+    with env.observe_stuck from a stage 1 without it) a kernel that reads observations of `at` columns, alone or each followed by an action
     (actor; attention critic; central critic: its own and every robot's, N + 1 blocks), gets a zero row
     after each block's observation, as do Adam's moments of it, so the networks compute what they did
     (the new column starts with no weight). Any other mismatch is a ConfigError."""
     def fit(path, x, ref):
         x = np.asarray(x)
-        if x.shape[1:] == tuple(ref.shape[1:]):  # the seed axis may be 1 (a one-seed source)
+        if x.shape[:1] == (1,):  # a one-seed source starts every seed
+            x = np.broadcast_to(x, ref.shape[:1] + x.shape[1:])
+        if x.shape[1:] == tuple(ref.shape[1:]):
             return x
         grow = ref.shape[-2] - x.shape[-2] if x.ndim == len(ref.shape) >= 3 else 0
         block = x.shape[-2] // grow if grow > 0 else 0

@@ -115,7 +115,10 @@ def sims(run: str, filt: str, agent_seed: int = 0, overrides=()) -> dict:
     res = {p: read_eval(run, p, filt, agent_seed, overrides) for p in SIMS}
     cfg = os.path.join(run, "config.yaml")
     trained = os.path.exists(cfg)  # a controller's directory (ROOT/dmpc) has evaluations only
-    env = yaml.safe_load(open(cfg)).get("env", {}) if trained else {}
+    env = {}
+    if trained:
+        with open(cfg) as f:
+            env = yaml.safe_load(f).get("env", {})
     shaping = ("w_progress", "w_formation_progress", "w_formation")  # a key the config omits has its default
     return {"run": run, "agent_seed": agent_seed, "filter": filt, "overrides": list(overrides),
             "training": training_summary(run) if trained else None,

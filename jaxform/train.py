@@ -235,10 +235,7 @@ def _train(sections, run_dir, resume, progress, log_every, interrupted) -> Train
         # agents are taken: stage 2 starts from stage 1's agents (paper V). A one-seed source starts
         # every seed of this run (their stage 2s differ; their stage 1 is shared).
         learner = ck.restore_learner(ck.latest_checkpoint(tc.init_from), src_sections, fill=ts.learner)
-        learner = ck.widen_inputs(learner, ts.learner, at=env.obs_dim(src_sections["env"]))  # env.observe_stuck
-        learner = jax.tree.map(lambda x, like: np.broadcast_to(x, like.shape) if np.shape(x)[:1] == (1,) else x,
-                               learner, ts.learner)
-        ts = ts.replace(learner=learner)
+        ts = ts.replace(learner=ck.widen_inputs(learner, ts.learner, at=env.obs_dim(src_sections["env"])))
     prior_wall = 0.0
     iteration = lambda: int(parallel.host(ts.iteration)[0])  # noqa: E731
     if resume:
