@@ -114,7 +114,7 @@ def budget(root: str, agent: str) -> str:
 
 def sims_table(root: str) -> list:
     head = ["agent", "no obst: success", "colls", "timeout", "with obst: success", "colls", "timeout",
-            "S-path: goals", "time (s)", "colls / test", "form. err (m)", "training"]
+            "S-path: goals", "time (s)", "colls / test", "form. err (m)", "final form. (m)", "training"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     several = False
     for label, agent, filt in SIMS_ROWS:
@@ -128,34 +128,60 @@ def sims_table(root: str) -> list:
         n = max(len(e) for e in evals)
         several |= n > 1
         cells = [f"**{label}**" + (f" ({n} seeds)" if n > 1 else "")] + [f"{o} ({r})" for o, r in zip(ours, ref)]
-        lines.append("| " + " | ".join(cells + [budget(root, agent)]) + " |")
+        lines.append("| " + " | ".join(cells + [final_cell(evals[0], evals[1]), budget(root, agent)]) + " |")
+    lines += ["", "`final form.`: the formation error over the last quarter of each single-goal episode, without / "
+                  "with obstacles (mean over seeds; the paper does not report it)."]
     if several:
-        lines += ["", "In a row marked (n seeds), each cell is the mean ± sd over the trained seeds' evaluations "
-                      "(`jaxform.evaluate --agent-seed S`); elsewhere the S-path's ± is the sd over its 120 tests."]
+        lines += ["In a row marked (n seeds), each cell is the mean ± sd over the trained seeds' evaluations "
+                  "(`jaxform.evaluate --agent-seed S`); elsewhere the S-path's ± is the sd over its 120 tests."]
     return lines
+
+
+def final_cell(goals: list, obsts: list) -> str:
+    """'goal / obstacles' final formation error (m), each the mean over the seeds evaluated."""
+    def one(evals):
+        xs = [e["rows"][0].get("final_formation_error_m", float("nan")) for e in evals]
+        return "-" if not xs or any(math.isnan(x) for x in xs) else f"{np.mean(xs):.2f}"
+    return f"{one(goals)} / {one(obsts)}" if goals or obsts else NOT_RUN
 
 
 def filter_tables(root: str, protocol: str, paper: Optional[dict] = None, key=lambda r: r["case"]) -> list:
     """Our rows of one protocol, with the certified filter and with the paper's, each where evaluated."""
-    found = [r for r in (load_eval(root, "ours", protocol, f) for f in ("certified", "paper")) if r]
+    found = [e for e in (load_evals(root, "ours", protocol, f) for f in ("certified", "paper")) if e]
     lines = []
-    for res in found:
-        lines += rows_table(res, paper, key) + [""]
+    for evals in found:
+        lines += rows_table(evals, paper, key) + [""]
     return lines[:-1] if found else [f"_{NOT_RUN}_"]
 
 
-def rows_table(res: Optional[dict], paper: Optional[dict] = None, key=lambda r: r["case"]) -> list:
-    if res is None:
+def rows_table(evals: list, paper: Optional[dict] = None, key=lambda r: r["case"]) -> list:
+    """One row per case of a protocol's evaluations (one per trained seed): as evaluated with one seed, the
+    mean (± sd for success) over the seeds with several. `final form.` is the last quarter's formation
+    error; `at rest` the collisions where every robot that collided stood still (docs/evaluation.md)."""
+    if not evals:
         return [f"_{NOT_RUN}_"]
-    lines = [f"Filter at execution: `{res['filter']}`; `{os.path.basename(res['path'])}`.", ""]
-    head = ["case", "success", "collision", "timeout", "time (s)", "formation error (m)"] + (["paper success"] if paper else [])
+    n = len(evals)
+    names = ", ".join(f"`{os.path.basename(e['path'])}`" for e in evals)
+    lines = [f"Filter at execution: `{evals[0]['filter']}`; " + (f"{n} seeds, mean ± sd over seeds; " if n > 1 else "")
+             + f"{names}.", ""]
+    head = ["case", "success", "collision", "at rest", "timeout", "time (s)", "formation error (m)",
+            "final form. (m)"] + (["paper success"] if paper else [])
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for r in res["rows"]:
-        cells = [r["case"], pct(r["success"]), pct(r["collision"]), pct(r["timeout"]),
-                 "-" if math.isnan(r["time_s"]) else f"{r['time_s']:.1f}",  # no goal reached
-                 f"{r['formation_error_m']:.2f}"]
+
+    def mean(rows, k):
+        xs = [r.get(k, float("nan")) for r in rows]
+        xs = [x for x in xs if not math.isnan(x)]
+        return float(np.mean(xs)) if xs else float("nan")
+
+    for case, rows in records.rows_by_case(evals):
+        success = pct(mean(rows, "success")) if n == 1 else \
+            f"{100 * mean(rows, 'success'):.1f} ± {100 * np.std([r['success'] for r in rows]):.1f}%"
+        time_s, final = mean(rows, "time_s"), mean(rows, "final_formation_error_m")
+        cells = [case, success, pct(mean(rows, "collision")), pct(mean(rows, "collision_passive")),
+                 pct(mean(rows, "timeout")), "-" if math.isnan(time_s) else f"{time_s:.1f}",  # no goal reached
+                 f"{mean(rows, 'formation_error_m'):.2f}", "-" if math.isnan(final) else f"{final:.2f}"]
         if paper:
-            ref = paper.get(key(r))
+            ref = paper.get(key(rows[0]))
             cells.append(f"{ref}%" if ref is not None else "")
         lines.append("| " + " | ".join(cells) + " |")
     return lines

@@ -57,7 +57,7 @@ def test_report_on_a_fake_run_directory(tmp_path):
     dmpc = next(line for line in text.splitlines() if line.startswith("| **DMPC**"))
     assert "50.0% (13.9%)" in dmpc
     assert "| **MASAC** | not run (58%)" in text
-    assert ours.endswith("| 1 it, 0 min |") and dmpc.endswith("| - |") and "budget" not in text
+    assert ours.endswith("| 0.40 / - | 1 it, 0 min |") and dmpc.endswith("| 0.40 / - | - |") and "budget" not in text
     assert "formation shaping" not in text  # an optional row appears only once its agent is trained
     d = root / "ours_fp_stage1" / "eval"
     d.mkdir(parents=True)
@@ -71,18 +71,23 @@ def test_report_on_a_fake_run_directory(tmp_path):
     assert "4 evaluation files under" in text  # goal_paper, goal_off (dmpc), configs_certified, configs_paper
     # A second trained seed's evaluation (`--agent-seed 1`) turns the row into the mean ± sd over seeds,
     # by hand: success (0.5 + 0.7) / 2 = 60.0%, sd 10.0; collisions 25% in both.
-    (root / "ours_stage1" / "eval" / "goal_paper_seed1.json").write_text(json.dumps(
-        {"protocol": "goal", "filter": "paper", "seed": 0, "rows": [dict(row, success=0.7, timeout=0.05)],
-         "agent": "ours_stage1", "agent_seed": 1, "wall_s": 3.0}))
+    for protocol, filt in (("goal", "paper"), ("configs", "certified")):
+        (root / "ours_stage1" / "eval" / f"{protocol}_{filt}_seed1.json").write_text(json.dumps(
+            {"protocol": protocol, "filter": filt, "seed": 0,
+             "rows": [dict(row, success=0.7, timeout=0.05, final_formation_error_m=0.6)],
+             "agent": "ours_stage1", "agent_seed": 1, "wall_s": 3.0}))
     text3 = open(report.report(str(root), str(tmp_path / "docs3" / "reproduction.md"))).read()
     ours3 = next(line for line in text3.splitlines() if line.startswith("| **Ours**"))
     assert ours3.startswith("| **Ours** (2 seeds) | 60.0 ± 10.0% (99.5%) | 25.0 ± 0.0% (0%) | 15.0 ± 10.0% (0.5%) |")
-    assert "not run" in ours3 and "mean ± sd over the trained seeds" in text3
+    assert "not run" in ours3 and "mean ± sd over the trained seeds" in text3 and "| 0.50 / - |" in ours3
+    configs3 = text3.split("## Table configs")[1].split("## Table config_obst")[0]
+    assert "2 seeds, mean ± sd over seeds" in configs3  # mean final formation (0.4 + 0.6) / 2
+    assert "| no obstacles | 60.0 ± 10.0% | 25.0% | 0.0% | 15.0% | 20.0 | 0.55 | 0.50 |" in configs3
     assert "mean ± sd over the trained seeds" not in text
     configs = text.split("## Table configs")[1].split("## Table config_obst")[0]
     assert configs.index("`configs_certified.json`") < configs.index("`configs_paper.json`")
-    assert configs.count("| no obstacles | 50.0% | 25.0% | 25.0% |") == 2
-    assert "| 25.0% | 20.0 | 0.55 |" in configs and "| 25.0% | - | 0.55 |" in configs and "nan" not in configs
+    assert configs.count("| no obstacles | 50.0% | 25.0% | 0.0% | 25.0% |") == 2  # the collision was not at rest
+    assert "| 25.0% | 20.0 | 0.55 | 0.40 |" in configs and "| 25.0% | - | 0.55 | 0.40 |" in configs and "nan" not in configs
     assert "## Table gener" in text and text.split("## Table gener")[1].split("##")[0].count("not run") == 1
     assert (tmp_path / "docs" / "figures" / "repro_curves_stage1.png").exists()
     assert "The stage1 curves in numbers" in text  # its one log row: 1 collision in 1 episode
