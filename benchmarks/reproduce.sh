@@ -56,7 +56,7 @@ AGENTS=("ours"
         "masac_filter --set agent.critic=central"
         "maddpg --set agent.algorithm=maddpg --set agent.critic=central --set filter.mode=off"
         "maddpg_filter --set agent.algorithm=maddpg --set agent.critic=central"
-        "ours_fp --set env.w_formation_progress=1000")  # the formation's shaping from stage 1 on (ours: stage 2 only)
+        "ours_fp --set env.w_formation_progress=2000")  # the formation's shaping from stage 1 on (ours: stage 2 only)
 JOBS=${JOBS:-1}
 mkdir -p "$ROOT/logs"
 running=0

@@ -1,6 +1,6 @@
 # Stage 1 of the paper's curriculum (V-A): the empty walled arena, 3 robots, the paper's filter.
 # The paper trains 4000 episodes x 3 seeds in Gazebo; this budget is sized for a 2-core CPU: 30k iterations
-# of 3 seeds vmapped in ~55 min (docs/training.md: the update is the bottleneck, so environments are cheap).
+# of 3 seeds vmapped in ~47 min (docs/training.md: the update is the bottleneck, so environments are cheap).
 env:
   n_robots: 3
   mode: train

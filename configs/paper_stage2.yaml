@@ -2,14 +2,14 @@
 # Same learner and filter as configs/paper_stage1.yaml, plus three departures (docs/reproduction.md,
 # "Departures"): each robot observes its stuck counter, the formation's shaping term, and SAC's entropy
 # target lowered over the first 20k iterations so that training meets the deterministic policy's stops.
-# 3 seeds vmapped (--set train.seeds=3): ~77 min on a 2-core CPU beside a second such run.
+# 3 seeds vmapped (--set train.seeds=3): ~80 min on a 2-core CPU beside a second such run.
 env:
   n_robots: 3
   mode: train
   max_steps: 500
   reward_scale: 0.05
   w_progress: 1000.0
-  w_formation_progress: 1000.0  # potential-based shaping of the formation term; 0 in the paper
+  w_formation_progress: 2000.0  # potential-based shaping of the formation term; 0 in the paper (1000 / 3000: docs/reproduction.md)
   n_static_min: 3
   n_static_max: 3
   observe_stuck: true  # the stuck rule's count as the last observation column; not in the paper
