@@ -53,12 +53,15 @@ def write_results(name: str, records: list, extra: dict | None = None) -> str:
     return path
 
 
-def parse_seeds(text: str) -> list:
-    """The trained seeds of `--agent-seeds S,S,...`: distinct integers >= 0, or SystemExit saying why."""
+def parse_seeds(text: str):
+    """The trained seeds of `--agent-seeds S,S,...`: distinct integers >= 0 (None for `all`: every seed each
+    run trained), or SystemExit saying why."""
+    if text == "all":
+        return None
     try:
         seeds = [int(x) for x in text.split(",")]
     except ValueError:
-        raise SystemExit(f"--agent-seeds: expected comma-separated integers, got {text!r}")
+        raise SystemExit(f"--agent-seeds: expected comma-separated integers or all, got {text!r}")
     if min(seeds) < 0 or len(set(seeds)) != len(seeds):
         raise SystemExit(f"--agent-seeds: expected distinct seeds >= 0, got {text!r}")
     return seeds
@@ -138,8 +141,17 @@ def spread(records: list) -> dict:
             "mean_sd": out}
 
 
-def cases(run: str, protocol: str, filt: str, seeds: list, overrides=()) -> dict:
-    """{case: {key: per-seed values, key_mean_sd: (mean, sd)}} for one run, in the protocol's case order."""
+def run_seeds(run: str, seeds):
+    """`seeds`, or for None every seed the run trained (train.seeds; a controller has seed 0 only)."""
+    if seeds is not None:
+        return seeds
+    return list(range(load_sections(run)["train"].seeds)) if os.path.exists(os.path.join(run, "config.yaml")) else [0]
+
+
+def cases(run: str, protocol: str, filt: str, seeds, overrides=()) -> dict:
+    """{case: {key: per-seed values, key_mean_sd: (mean, sd)}} for one run, in the protocol's case order;
+    seeds None: every seed the run trained."""
+    seeds = run_seeds(run, seeds)
     evals = [read_eval(run, protocol, filt, s, overrides) for s in seeds]
     missing = [s for s, e in zip(seeds, evals) if e is None]
     if missing:
@@ -187,7 +199,8 @@ def main(argv=None) -> str:
     ap.add_argument("--protocol", default=None, help="cases: the protocol")
     ap.add_argument("--filter", default=None, choices=("paper", "certified", "off"),
                     help="sims, cases: the evaluations' filter (default: paper for sims, certified for cases)")
-    ap.add_argument("--agent-seeds", default="0", metavar="S,S,...", help="sims, cases: the trained seeds to read")
+    ap.add_argument("--agent-seeds", default="0", metavar="S,S,...",
+                    help="sims, cases: the trained seeds to read, or all: every seed each run trained")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="sims, cases: read the evaluations run with these --set overrides")
     args = ap.parse_args(argv)
@@ -224,10 +237,10 @@ def main(argv=None) -> str:
         return write_results(name, records)
     records, spreads = [], []
     for run in args.runs:
-        recs = [sims(run, args.filter or "paper", s, tags) for s in seeds]
+        recs = [sims(run, args.filter or "paper", s, tags) for s in run_seeds(run, seeds)]
         for rec in recs:
             print(f"{rec['run']}, seed {rec['agent_seed']}: " + " | ".join(rec["cells"]))
-        if len(seeds) > 1:
+        if len(recs) > 1:
             spreads.append(spread(recs))
         records += recs
     return write_results(name, records, {"spread": spreads} if spreads else None)

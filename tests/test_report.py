@@ -201,6 +201,13 @@ def test_seeds_cases_by_hand(tmp_path, capsys):
     assert "| 3 dynamic | success 60.0 ± 10.0%" in out and "| final formation 0.40 ± 0.10 m" in out
     with pytest.raises(SystemExit, match=r"seed\(s\) \[2\]"):
         seeds.main(args + ["--agent-seeds", "0,2"])
+    # `all`: every seed the run trained (its config's train.seeds), here 2, then 3 with one not evaluated
+    (run / "config.yaml").write_text("env: {}\ntrain:\n  seeds: 2\n")
+    rec_all = json.load(open(seeds.main(args + ["--agent-seeds", "all"])))["records"][0]
+    assert rec_all["agent_seeds"] == [0, 1] and rec_all["cases"] == rec["cases"]
+    (run / "config.yaml").write_text("env: {}\ntrain:\n  seeds: 3\n")
+    with pytest.raises(SystemExit, match=r"seed\(s\) \[2\]"):
+        seeds.main(args + ["--agent-seeds", "all"])
 
 
 def test_reproduce_script_skips_finished_runs_and_resumes_interrupted_ones(tmp_path):
