@@ -19,7 +19,7 @@ import numpy as np
 
 from . import env
 from .protocols import Case, cases
-from .safety.shield import filter_actions
+from .safety.shield import filter_actions, init_memory
 
 SUCCESS, COLLISION, TIMEOUT = 1, 2, 3
 # 0: the evaluation's steps ran out before the episode ended, which the tables count as a timeout
@@ -40,24 +40,23 @@ def episode_params(p: env.EnvParams, path_tests: bool, i):
 
 
 def episode_start(key, p: env.EnvParams, fp):
-    """An episode's first closed-loop carry (obs, state, filter warm start) and its steps' key."""
+    """An episode's first closed-loop carry (obs, state, filter memory) and its steps' key."""
     k0, k1 = jax.random.split(key)
     obs, s = env.reset(k0, p)
-    warm = jnp.zeros((p.n_robots, fp.horizon, 2))  # (N, H, 2)
-    return (obs, s, warm), k1
+    return (obs, s, init_memory(fp, p)), k1
 
 
 def closed_loop_step(act: Callable, p: env.EnvParams, fp) -> Callable:
     """The one step every evaluation takes, (carry, key) -> (carry, out): the policy proposes, the
     safety filter corrects, the env steps. `out` has the step's inputs (obs, state) and what came of them."""
     def step(c, key):
-        obs, s, warm = c
+        obs, s, mem = c
         a_rl = act(obs)  # (N, 2)
-        a, warm, finfo = filter_actions(fp, p, s.pose, obs, a_rl, warm)
+        a, mem, finfo = filter_actions(fp, p, s.pose, obs, a_rl, mem)
         obs2, s2, reward, term, trunc, info = env.step(key, s, a, p, a_rl)
         out = {"obs": obs, "state": s, "action": a, "finfo": finfo, "reward": reward, "term": term,
                "done": term | trunc, "info": info, "next_state": s2}
-        return (obs2, s2, warm), out
+        return (obs2, s2, mem), out
 
     return step
 
@@ -118,7 +117,7 @@ def run_episodes(keys, act: Callable, p: env.EnvParams, fp, steps: int, path_tes
                                               rec["min_clearance"])}
             return (carry, active & ~done, new), info["formation_error"]
 
-        # an ended episode's rows are not recorded, so the warm start needs no reset
+        # an ended episode's rows are not recorded, so the filter's memory needs no reset
         (_, _, rec), form = jax.lax.scan(body, (carry, jnp.bool_(True), rec), jax.random.split(k_steps, steps))
         n = jnp.maximum(rec["length"], 1)
         return {**rec, "formation_error": rec["formation_error"] / n, "interventions": rec["interventions"] / n,

@@ -93,7 +93,7 @@ def state_shardings(ts, mesh: Mesh):
     seed, per_env = NamedSharding(mesh, P("seed")), NamedSharding(mesh, P("seed", "env"))
     every = lambda tree, s: jax.tree.map(lambda _: s, tree)  # noqa: E731
     return ts.replace(learner=every(ts.learner, seed), buffer=every(ts.buffer, seed), key=seed, iteration=seed,
-                      env_state=every(ts.env_state, per_env), obs=per_env, warm=per_env,
+                      env_state=every(ts.env_state, per_env), obs=per_env, memory=every(ts.memory, per_env),
                       episodes=every(ts.episodes, per_env))
 
 

@@ -29,7 +29,7 @@ from . import config as cfg_mod
 from . import env, episodes, interrupt, parallel, protocols, results
 from .agents import algorithm
 from .policy import actor_fn
-from .safety.shield import filter_actions
+from .safety.shield import filter_actions, init_memory, reset_memory
 from .train_config import TrainConfig
 
 
@@ -50,7 +50,7 @@ class TrainState:
     buffer: rb.Buffer
     env_state: Any  # EnvState batched over E
     obs: jax.Array  # (E, N, D)
-    warm: jax.Array  # (E, N, T, 2) filter warm starts
+    memory: dict  # the filter's, over E (shield.init_memory)
     episodes: Episodes
     key: jax.Array
     iteration: jax.Array
@@ -66,7 +66,7 @@ def init_state(key, sections) -> TrainState:
                "next_obs": jnp.zeros((n, d)), "done": jnp.zeros(())}
     episodes = Episodes(*(jnp.zeros((tc.envs,)) for _ in range(6)))  # distinct buffers (donation)
     return TrainState(learner, rb.init(example, tc.buffer_size), env_state, obs,
-                      jnp.zeros((tc.envs, n, fp.horizon, 2)), episodes, k_run,
+                      init_memory(fp, p, (tc.envs,)), episodes, k_run,
                       jnp.zeros((), jnp.int32))
 
 
@@ -84,7 +84,7 @@ def make_iteration(sections, mesh=None):
         a_rand = jax.random.uniform(k_rand, a_pi.shape, minval=lo, maxval=hi)
         a_rl = jnp.where(ts.buffer.size < tc.warmup, a_rand, a_pi)
         # 2. the safety filter, on what each robot perceives
-        a_safe, warm, finfo = filter_actions(fp, p, ts.env_state.pose, ts.obs, a_rl, ts.warm)  # all E x N robots at once
+        a_safe, memory, finfo = filter_actions(fp, p, ts.env_state.pose, ts.obs, a_rl, ts.memory)  # all E x N robots at once
         # 3. step the environments (the reward penalises a_rl's deviation from a_safe)
         obs2, env_state, reward, term, trunc, info = jax.vmap(env.step, (0, 0, 0, None, 0))(
             jax.random.split(k_step, tc.envs), ts.env_state, a_safe, p, a_rl)
@@ -115,8 +115,7 @@ def make_iteration(sections, mesh=None):
                    "deviation_penalty": jnp.sum(f * e.deviation / e.length),
                    "filter_overflow": jnp.mean(finfo["overflow"]), **losses}  # gated solver: engaged, no exact slot
         e = jax.tree.map(lambda x: jnp.where(done, 0.0, x), e)
-        warm = jnp.where(done[:, None, None, None], 0.0, warm)
-        ts = TrainState(learner, buf, env_state, obs2, warm, e, key, ts.iteration + 1)
+        ts = TrainState(learner, buf, env_state, obs2, reset_memory(memory, done), e, key, ts.iteration + 1)
         return ts, metrics
 
     return iteration

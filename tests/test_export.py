@@ -103,7 +103,7 @@ def test_the_exported_c_filter_runs_without_jax_and_equals_the_jax_filter(export
     rec = _recorded(p, n_envs=40, steps=2)  # 240 robot-steps
     lo, hi = env.action_bounds(p)
     rec["a_rl"] = np.asarray(jax.random.uniform(jax.random.PRNGKey(9), (len(rec["obs"]), 2), minval=lo, maxval=hi))
-    warm = jnp.zeros((len(rec["obs"]), 1, fp.horizon, 2))
+    warm = {"warm": jnp.zeros((len(rec["obs"]), 1, fp.horizon, 2))}  # the filter's memory
     want, _, _ = shield.filter_actions(fp, p, jnp.asarray(rec["pose"])[:, None], jnp.asarray(rec["obs"])[:, None],
                                        jnp.asarray(rec["a_rl"])[:, None], warm)
     np.savez(tmp_path / "rec.npz", **rec)

@@ -178,10 +178,10 @@ def test_shield_uses_what_the_robot_perceives(state_factory):
     assert np.linalg.norm(np.asarray(obstacle[0]) - [-0.8, 0.0]) == pytest.approx(0.2, abs=0.02)
     a_rl = jnp.full((3, 2), 0.4)
     off = FilterParams(mode="off")
-    a, _, info = jax.jit(lambda *v: filter_actions(off, p, *v))(s.pose, obs, a_rl, jnp.zeros((3, 20, 2)))
+    a, _, info = jax.jit(lambda *v: filter_actions(off, p, *v))(s.pose, obs, a_rl, {"warm": jnp.zeros((3, 20, 2))})
     np.testing.assert_array_equal(np.asarray(a), np.asarray(a_rl))
-    a, warm, info = jax.jit(lambda *v: filter_actions(P, p, *v))(s.pose, obs, a_rl, jnp.zeros((3, 20, 2)))
-    assert a.shape == (3, 2) and warm.shape == (3, 20, 2)
+    a, mem, info = jax.jit(lambda *v: filter_actions(P, p, *v))(s.pose, obs, a_rl, {"warm": jnp.zeros((3, 20, 2))})
+    assert a.shape == (3, 2) and mem["warm"].shape == (3, 20, 2)
 
 
 def test_cheapest_picks_the_smallest_costs_in_order():

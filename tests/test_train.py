@@ -328,7 +328,7 @@ def test_gated_filter_compiles_in_training_and_logs_its_overflow():
     ts, m = jax.jit(jax.vmap(train.make_iteration(s)))(ts, None)
     # A 20 m gate engages every robot: 24 robots, 8 slots (the minimum), so exactly 2/3 of them overflow.
     assert float(m["filter_overflow"][0]) == pytest.approx(2 / 3)
-    assert np.all(np.isfinite(np.asarray(ts.warm)))
+    assert np.all(np.isfinite(np.asarray(ts.memory["warm"])))
 
 
 def test_restore_learner_fills_a_leaf_the_checkpoint_lacks(tmp_path):

@@ -15,14 +15,14 @@ import numpy as np
 from flax import struct
 
 from .. import config, env
-from ..safety.shield import filter_actions
+from ..safety.shield import filter_actions, init_memory
 
 
 @struct.dataclass
 class FilteredState:
     env: Any  # EnvState
     obs: jax.Array  # (N, D): what the filter reads (each robot's own perception)
-    warm: jax.Array  # (N, T, 2): the filter's warm start
+    memory: dict  # the filter's (shield.init_memory): warm start, last scans
 
 
 class FilteredEnv:
@@ -40,11 +40,11 @@ class FilteredEnv:
 
     def reset(self, key):
         obs, s = env.reset(key, self.params)
-        return obs, FilteredState(s, obs, jnp.zeros((self.n, self.filter.horizon, 2)))
+        return obs, FilteredState(s, obs, init_memory(self.filter, self.params))
 
     def step(self, key, state: FilteredState, actions):
-        a_safe, warm, finfo = filter_actions(self.filter, self.params, state.env.pose, state.obs, actions, state.warm)
+        a_safe, memory, finfo = filter_actions(self.filter, self.params, state.env.pose, state.obs, actions, state.memory)
         obs, s, reward, term, trunc, info = env.step_env(key, state.env, a_safe, self.params, actions)
         info = {k: info[k] for k in ("goal_reached", "collision", "stuck", "formation_error", "d_centroid_target",
                                      "min_clearance")} | {"applied_action": a_safe, "filter_changed": finfo["changed"]}
-        return obs, FilteredState(s, obs, warm), reward, term, trunc, info
+        return obs, FilteredState(s, obs, memory), reward, term, trunc, info

@@ -16,7 +16,7 @@ from ..env.observation import column, perceived_points
 from ..rollout import heuristic_policy
 from .certify import certify
 from .params import FilterParams
-from .shield import filter_actions
+from .shield import filter_actions, init_memory
 
 
 def proposals(kind: str, p: env.EnvParams):
@@ -80,7 +80,7 @@ def filter_inputs(key, p: env.EnvParams, fp: FilterParams, n_envs: int, n_steps:
     k_reset, k_run = jax.random.split(key)
     keys = jax.random.split(k_reset, n_envs)
     obs, s = jax.vmap(env.reset, (0, None))(keys, p)
-    warm = jnp.zeros((n_envs, p.n_robots, fp.horizon, 2), obs.dtype)
+    mem = init_memory(fp, p, (n_envs,), obs.dtype)
     propose = jax.jit(jax.vmap(proposals(kind, p) if isinstance(kind, str) else kind))
     filt = jax.jit(lambda pose, o, a, w: filter_actions(fp, p, pose, o, a, w))
     step = jax.jit(jax.vmap(env.step_env, (0, 0, 0, None)), static_argnums=3)
@@ -88,12 +88,12 @@ def filter_inputs(key, p: env.EnvParams, fp: FilterParams, n_envs: int, n_steps:
     for k in jax.random.split(k_run, n_steps):
         a_rl = propose(obs, jax.random.split(k, n_envs)).astype(obs.dtype)
         nbrs, obstacle = jax.vmap(lambda o, x: perceived_points(o, x, p))(obs, s.pose)
-        a_safe, warm_next, info = filt(s.pose, obs, a_rl, warm)
+        warm = mem["warm"]
+        a_safe, mem, info = filt(s.pose, obs, a_rl, mem)
         rows.append({"x0": s.pose, "a_rl": a_rl, "points": jnp.concatenate([nbrs, obstacle[:, :, None]], 2),
-                     "warm": warm, "ranges": obs[..., : p.n_rays], "a_safe": a_safe, "warm_next": warm_next,
+                     "warm": warm, "ranges": obs[..., : p.n_rays], "a_safe": a_safe, "warm_next": mem["warm"],
                      "fallback": info.get("fallback", jnp.zeros(a_safe.shape[:2], jnp.int32)),
                      "changed": info["changed"]})
         obs, s, *_ = step(keys, s, a_safe, p)
-        warm = warm_next
     flat = lambda v: np.asarray(v, np.float64).reshape((n_envs * p.n_robots * n_steps, -1))  # noqa: E731
     return {k: flat(jnp.stack([r[k] for r in rows])) for k in rows[0]}

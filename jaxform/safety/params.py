@@ -53,6 +53,13 @@ class FilterParams:
     other_speed: float = 0.75  # bound on the speed of any other body (robots 0.75, obstacles 0.3)
     lidar_min: float = 0.12
     escape_gain: float = 2.0  # rad/s per rad: the last fallback's turn away from the nearest return
+    # --- the certified mode's evasion of moving obstacles (evade.py, docs/safety.md) ---
+    evade: bool = struct.field(pytree_node=False, default=False)  # opt-in until it meets issue 37 (docs/safety.md)
+    track_steps: int = struct.field(pytree_node=False, default=5)  # the old scan is this many steps back
+    track_threshold: float = 0.04  # m nearer than the old scan saw: a moving return
+    obstacle_speed: float = 0.3  # m/s: the assumed bound on a moving obstacle's speed
+    evade_horizon: float = 3.0  # s: how far ahead the proposed action must stay clear of every threat
+    evade_turn_speed: float = 0.12  # m/s while an escape turns: above env.stuck_dist per step
 
 
 def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParams:
@@ -87,4 +94,10 @@ def check_filter_params(p: FilterParams, prefix: str = "filter.") -> FilterParam
     req(p.body_radius > 0, "body_radius", "must be positive")
     req(p.corner_margin >= 0 and p.other_speed >= 0, "corner_margin", "margins must be non-negative")
     req(p.escape_gain >= 0, "escape_gain", "must be non-negative")
+    req(isinstance(p.evade, bool), "evade", "must be true or false")
+    req(p.track_steps >= 1, "track_steps", "must be at least 1")
+    req(p.track_threshold > 0, "track_threshold", "must be positive")
+    req(0 <= p.obstacle_speed < p.v_max, "obstacle_speed", "must be in [0, v_max): a robot must outrun the obstacles")
+    req(p.evade_horizon >= 2 * p.dt, "evade_horizon", "must be at least 2 dt")
+    req(0 <= p.evade_turn_speed <= p.v_max, "evade_turn_speed", "must be in [0, v_max]")
     return p

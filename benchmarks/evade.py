@@ -1,0 +1,77 @@
+"""The evasion layer (safety/evade.py) on a trained agent: moving obstacles, static ones, and obstacles
+faster than the layer assumes.
+
+    python benchmarks/evade.py [--run pretrained/quarter_fp1000] [--checkpoint 30000] [--episodes 1000]
+
+Each case runs the agent through the certified filter without and with `filter.evade`, on the same
+trials (more_obstacles' 3 and 4 dynamic rows; goal_obstacles' static cylinders, where a moving-return
+false alarm would cost success; the 4 dynamic row with obstacles at up to 1.2 m/s, beyond the assumed
+0.3 m/s and faster than the robots). Collisions are counted at rest (the robots that collided stood:
+passive) and moving; `finite` says every applied action was finite and within the robot's bounds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from common import write_results  # noqa: E402
+
+KEYS = ("success", "collision", "collision_passive", "collision_active", "timeout", "stuck",
+        "final_formation_error_m", "time_s")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--run", default="pretrained/quarter_fp1000")
+    ap.add_argument("--checkpoint", type=int, default=30000)
+    ap.add_argument("--episodes", type=int, default=1000)
+    args = ap.parse_args()
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxform.episodes import case_records, closed_loop_step, episode_keys, episode_start, summarise
+    from jaxform.evaluate import policy_and_sections
+    from jaxform.protocols import cases
+
+    act, sections, _ = policy_and_sections(args.run, None, (), args.checkpoint)
+    p, base = sections["env"], sections["filter"].replace(mode="certified")
+    more = cases("more_obstacles", p, args.episodes, 500)
+    picks = [(i, c, c.label) for i, c in enumerate(more) if "dynamic" in c.label]
+    picks.append((0, cases("goal_obstacles", p, args.episodes, 500)[0], "static cylinders"))
+    fast = more[-1].params.replace(dynamic_speed_max=1.2)
+    picks.append((len(more) - 1, more[-1].__class__(more[-1].label, fast, args.episodes, 500), "4 dynamic at 1.2 m/s"))
+
+    def actions_ok(case, fp, n=64):  # every applied action finite and within bounds, over n episodes
+        step = closed_loop_step(act, case.params, fp)
+
+        def one(key):
+            carry, k = episode_start(key, case.params, fp)
+            return jax.lax.scan(step, carry, jax.random.split(k, 300))[1]["action"]
+
+        a = jax.jit(jax.vmap(one))(episode_keys(0, 99, n))
+        return bool(jnp.all(jnp.isfinite(a)) & jnp.all(a[..., 0] >= fp.v_min - 1e-6) & jnp.all(a[..., 0] <= fp.v_max + 1e-6)
+                    & jnp.all(jnp.abs(a[..., 1]) <= fp.w_max + 1e-6))
+
+    records = []
+    for i, case, label in picks:
+        for evade in (False, True):
+            fp = base.replace(evade=evade)
+            t0 = time.perf_counter()
+            row = summarise(case, case_records(act, case, fp, 0, i))
+            rec = {"case": label, "evade": evade, "episodes": case.episodes, **{k: round(row[k], 4) for k in KEYS},
+                   "finite": actions_ok(case, fp) if "1.2" in label else None, "wall_s": round(time.perf_counter() - t0, 1)}
+            records.append(rec)
+            print(rec, flush=True)
+    path = write_results("evade", records, {"agent": args.run, "checkpoint": args.checkpoint,
+                                            "filter": {k: getattr(base, k) for k in ("track_steps", "track_threshold",
+                                                       "obstacle_speed", "evade_horizon", "evade_turn_speed")}})
+    print("wrote", path)
+
+
+if __name__ == "__main__":
+    main()
