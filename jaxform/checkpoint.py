@@ -156,6 +156,28 @@ def load_actor(run_dir: str, seed: int = 0, checkpoint: int | None = None):
     return jax.tree.map(lambda x: x[seed], actors), sections
 
 
+def slim(run_dir: str, out_dir: str) -> str:
+    """A copy of a run without its replay buffer or environments: config.yaml, the actors, and the latest
+    checkpoint's learner alone, saved under the same keys. `train.init_from` and `evaluate` read it as
+    they read the run (a few MB at 3 seeds, against GBs, so a trained stage can be committed); it cannot
+    be resumed. Returns out_dir."""
+    import orbax.checkpoint as ocp
+
+    sections = load_sections(run_dir)
+    path = latest_checkpoint(run_dir)
+    if path is None:
+        raise FileNotFoundError(f"no checkpoint in {run_dir}")
+    learner = restore_learner(path, sections)
+    os.makedirs(out_dir, exist_ok=True)
+    shutil.copy(os.path.join(run_dir, "config.yaml"), os.path.join(out_dir, "config.yaml"))
+    if os.path.isdir(policy_dir(run_dir)):
+        shutil.copytree(policy_dir(run_dir), policy_dir(out_dir), dirs_exist_ok=True)
+    with ocp.StandardCheckpointer() as ck:
+        ck.save(os.path.join(checkpoint_dir(out_dir), os.path.basename(path)),
+                {".learner" + k: v for k, v in _flat(learner).items()}, force=True)
+    return out_dir
+
+
 def widen_inputs(learner, like, at: int):
     """A source learner fitted to `like`'s shapes: a one-seed source broadcast to every seed, and (stage 2
     with env.observe_stuck from a stage 1 without it) a kernel that reads observations of `at` columns, alone or each followed by an action

@@ -451,3 +451,30 @@ def test_widening_a_central_critic_and_maddpg(tmp_path):
                                    atol=1e-5, err_msg=algo)
         np.testing.assert_allclose(jax.tree.leaves(actor.apply(new.actor, obs))[0],
                                    jax.tree.leaves(actor.apply(old.actor, obs[:, :-1]))[0], atol=1e-6, err_msg=algo)
+
+
+@pytest.mark.xdist_group("runs")
+def test_a_slim_copy_starts_stage_two_and_evaluates_like_its_run(runs, tmp_path):
+    """checkpoint.slim keeps the learner (no buffer): init_from from it gives the learner init_from from the
+    run gives, and the actor evaluate loads is the run's; the copy has no replay buffer on disk."""
+    from jaxform import checkpoint
+
+    root = runs[0]
+    small = checkpoint.slim(str(root / "a"), str(tmp_path / "slim"))
+    full_bytes = sum(f.stat().st_size for f in (root / "a" / "checkpoints").rglob("*") if f.is_file())
+    slim_bytes = sum(f.stat().st_size for f in (tmp_path / "slim" / "checkpoints").rglob("*") if f.is_file())
+    assert slim_bytes < full_bytes
+    sec = checkpoint.load_sections(small)  # what train's init_from reads, from either directory
+    from_run = checkpoint.restore_learner(checkpoint.latest_checkpoint(str(root / "a")), sec)
+    from_slim = checkpoint.restore_learner(checkpoint.latest_checkpoint(small), sec)
+    for x, y in zip(jax.tree.leaves(from_run), jax.tree.leaves(from_slim)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert float(sum(np.abs(np.asarray(x)).sum() for x in jax.tree.leaves(from_slim))) > 0.0
+    # and a stage 2 trains from it
+    ts = train.train(stage_two(small), str(tmp_path / "stage2"), progress=False)
+    for x, y in zip(jax.tree.leaves(from_slim.actor), jax.tree.leaves(ts.learner.actor)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))  # warm-up outlasts it: no update yet
+    a_run, _ = checkpoint.load_actor(str(root / "a"), seed=1)
+    a_slim, _ = checkpoint.load_actor(small, seed=1)
+    for x, y in zip(jax.tree.leaves(a_run), jax.tree.leaves(a_slim)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
