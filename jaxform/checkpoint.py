@@ -157,8 +157,8 @@ def load_actor(run_dir: str, seed: int = 0, checkpoint: int | None = None):
 
 
 def slim(run_dir: str, out_dir: str) -> str:
-    """A copy of a run without its replay buffer or environments: config.yaml, the actors, and the latest
-    checkpoint's learner alone, saved under the same keys. `train.init_from` and `evaluate` read it as
+    """A copy of a run without its replay buffer or environments: config.yaml, the latest checkpoint's
+    learner alone (saved under the same keys) and its actors. `train.init_from` and `evaluate` read it as
     they read the run (a few MB at 3 seeds, against GBs, so a trained stage can be committed); it cannot
     be resumed. Returns out_dir."""
     import orbax.checkpoint as ocp
@@ -170,10 +170,11 @@ def slim(run_dir: str, out_dir: str) -> str:
     learner = restore_learner(path, sections)
     os.makedirs(out_dir, exist_ok=True)
     shutil.copy(os.path.join(run_dir, "config.yaml"), os.path.join(out_dir, "config.yaml"))
-    if os.path.isdir(policy_dir(run_dir)):
-        shutil.copytree(policy_dir(run_dir), policy_dir(out_dir), dirs_exist_ok=True)
+    it = os.path.basename(path)
+    if os.path.isdir(os.path.join(policy_dir(run_dir), it)):
+        shutil.copytree(os.path.join(policy_dir(run_dir), it), os.path.join(policy_dir(out_dir), it), dirs_exist_ok=True)
     with ocp.StandardCheckpointer() as ck:
-        ck.save(os.path.join(checkpoint_dir(out_dir), os.path.basename(path)),
+        ck.save(os.path.join(checkpoint_dir(out_dir), it),
                 {".learner" + k: v for k, v in _flat(learner).items()}, force=True)
     return out_dir
 
