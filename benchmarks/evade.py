@@ -1,7 +1,8 @@
 """The evasion layer (safety/evade.py) on a trained agent: moving obstacles, static ones, and obstacles
 faster than the layer assumes.
 
-    python benchmarks/evade.py [--run pretrained/quarter_fp1000] [--checkpoint 30000] [--episodes 1000]
+    python benchmarks/evade.py [--run pretrained/quarter_fp1000] [--checkpoint ITER] [--episodes 1000]
+                               [--agent-seeds 0 1 2] [--cases dynamic static fast] [--name evade]
 
 Each case runs the agent through the certified filter without and with `filter.evade`, on the same
 trials (more_obstacles' 3 and 4 dynamic rows; goal_obstacles' static cylinders, where a moving-return
@@ -27,24 +28,33 @@ KEYS = ("success", "collision", "collision_passive", "collision_active", "timeou
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--run", default="pretrained/quarter_fp1000")
-    ap.add_argument("--checkpoint", type=int, default=30000)
+    ap.add_argument("--checkpoint", type=int, default=None, help="default: the latest full checkpoint, else the latest actors")
     ap.add_argument("--episodes", type=int, default=1000)
+    ap.add_argument("--agent-seeds", type=int, nargs="+", default=[0], help="trained seeds to evaluate (mean and sd over them)")
+    ap.add_argument("--cases", nargs="+", default=["dynamic", "static", "fast"], choices=["dynamic", "static", "fast"])
+    ap.add_argument("--name", default="evade", help="benchmarks/results/NAME.json")
     args = ap.parse_args()
     import jax
     import jax.numpy as jnp
     import numpy as np
 
+    from jaxform import checkpoint
     from jaxform.episodes import case_records, closed_loop_step, episode_keys, episode_start, summarise
     from jaxform.evaluate import policy_and_sections
     from jaxform.protocols import cases
 
-    act, sections, _ = policy_and_sections(args.run, None, (), args.checkpoint)
+    it = args.checkpoint
+    if it is None and checkpoint.latest_checkpoint(args.run) is None:  # a run of actors alone (pretrained/)
+        it = max(int(d) for d in os.listdir(checkpoint.policy_dir(args.run)) if d.isdigit())
+    sections = checkpoint.load_sections(args.run)
     p, base = sections["env"], sections["filter"].replace(mode="certified")
     more = cases("more_obstacles", p, args.episodes, 500)
-    picks = [(i, c, c.label) for i, c in enumerate(more) if "dynamic" in c.label]
-    picks.append((0, cases("goal_obstacles", p, args.episodes, 500)[0], "static cylinders"))
-    fast = more[-1].params.replace(dynamic_speed_max=1.2)
-    picks.append((len(more) - 1, more[-1].__class__(more[-1].label, fast, args.episodes, 500), "4 dynamic at 1.2 m/s"))
+    picks = [(i, c, c.label) for i, c in enumerate(more) if "dynamic" in c.label] if "dynamic" in args.cases else []
+    if "static" in args.cases:
+        picks.append((0, cases("goal_obstacles", p, args.episodes, 500)[0], "static cylinders"))
+    if "fast" in args.cases:
+        fast = more[-1].params.replace(dynamic_speed_max=1.2)
+        picks.append((len(more) - 1, more[-1].__class__(more[-1].label, fast, args.episodes, 500), "4 dynamic at 1.2 m/s"))
 
     def actions_ok(case, fp, n=64):  # every applied action finite and within bounds, over n episodes
         step = closed_loop_step(act, case.params, fp)
@@ -58,16 +68,27 @@ def main():
                     & jnp.all(jnp.abs(a[..., 1]) <= fp.w_max + 1e-6))
 
     records = []
-    for i, case, label in picks:
+    for seed in args.agent_seeds:
+        act, _, _ = policy_and_sections(args.run, None, (), it, seed)
+        for i, case, label in picks:
+            for evade in (False, True):
+                fp = base.replace(evade=evade)
+                t0 = time.perf_counter()
+                row = summarise(case, case_records(act, case, fp, 0, i))
+                rec = {"case": label, "agent_seed": seed, "evade": evade, "episodes": case.episodes,
+                       **{k: round(row[k], 4) for k in KEYS}, "finite": actions_ok(case, fp) if "1.2" in label else None,
+                       "wall_s": round(time.perf_counter() - t0, 1)}
+                records.append(rec)
+                print(rec, flush=True)
+    summary = []
+    for _, _, label in picks:
         for evade in (False, True):
-            fp = base.replace(evade=evade)
-            t0 = time.perf_counter()
-            row = summarise(case, case_records(act, case, fp, 0, i))
-            rec = {"case": label, "evade": evade, "episodes": case.episodes, **{k: round(row[k], 4) for k in KEYS},
-                   "finite": actions_ok(case, fp) if "1.2" in label else None, "wall_s": round(time.perf_counter() - t0, 1)}
-            records.append(rec)
-            print(rec, flush=True)
-    path = write_results("evade", records, {"agent": args.run, "checkpoint": args.checkpoint,
+            rs = [r for r in records if r["case"] == label and r["evade"] == evade]
+            summary.append({"case": label, "evade": evade, "seeds": len(rs),
+                            **{f"{k}_mean": round(float(np.mean([r[k] for r in rs])), 4) for k in ("success", "collision", "stuck")},
+                            **{f"{k}_sd": round(float(np.std([r[k] for r in rs])), 4) for k in ("success", "collision")}})
+            print(summary[-1])
+    path = write_results(args.name, records, {"summary": summary, "agent": args.run, "checkpoint": it,
                                             "filter": {k: getattr(base, k) for k in ("track_steps", "track_threshold",
                                                        "obstacle_speed", "evade_horizon", "evade_turn_speed")}})
     print("wrote", path)
