@@ -156,17 +156,17 @@ def load_actor(run_dir: str, seed: int = 0, checkpoint: int | None = None):
     return jax.tree.map(lambda x: x[seed], actors), sections
 
 
-def slim(run_dir: str, out_dir: str) -> str:
-    """A copy of a run without its replay buffer or environments: config.yaml, the latest checkpoint's
-    learner alone (saved under the same keys) and its actors. `train.init_from` and `evaluate` read it as
-    they read the run (a few MB at 3 seeds, against GBs, so a trained stage can be committed); it cannot
-    be resumed. Returns out_dir."""
+def slim(run_dir: str, out_dir: str, iteration: int | None = None) -> str:
+    """A copy of a run without its replay buffer or environments: config.yaml, one checkpoint's learner
+    alone (saved under the same keys; the latest, or `iteration`'s) and its actors. `train.init_from` and
+    `evaluate` read it as they read the run (a few MB at 3 seeds, against GBs, so a trained stage can be
+    committed); it cannot be resumed. Returns out_dir."""
     import orbax.checkpoint as ocp
 
     sections = load_sections(run_dir)
-    path = latest_checkpoint(run_dir)
-    if path is None:
-        raise FileNotFoundError(f"no checkpoint in {run_dir}")
+    path = latest_checkpoint(run_dir) if iteration is None else os.path.join(checkpoint_dir(run_dir), str(iteration))
+    if path is None or not os.path.isdir(path):
+        raise FileNotFoundError(f"no checkpoint {'' if iteration is None else iteration} in {run_dir}")
     learner = restore_learner(path, sections)
     os.makedirs(out_dir, exist_ok=True)
     shutil.copy(os.path.join(run_dir, "config.yaml"), os.path.join(out_dir, "config.yaml"))

@@ -89,3 +89,43 @@ def make_state(p: env.EnvParams, pose, target=(3.0, 3.0), circles=(), segments=(
 @pytest.fixture
 def state_factory():
     return make_state
+
+
+@pytest.fixture(scope="session")
+def runs(tmp_path_factory):
+    """Two seeds: run a uninterrupted (4 iterations, 2 segments, traces counted); run b interrupted
+    (KeyboardInterrupt) right after its first checkpoint, then resumed. Shared by test_train and test_checkpoint
+    (one xdist group, so one worker builds them once): each training program compile costs ~15 s."""
+    import time
+
+    from jaxform import train
+    from tiny import tiny_sections
+
+    root = tmp_path_factory.mktemp("runs")
+    traces = []
+    real_iteration, real_save = train.make_iteration, train.ck.save
+
+    def counting(*args):
+        it = real_iteration(*args)
+
+        def wrapped(ts, x):
+            traces.append(1)
+            return it(ts, x)
+
+        return wrapped
+
+    def interrupted(*args, **kw):
+        real_save(*args, **kw)
+        raise KeyboardInterrupt
+
+    full = tiny_sections(seeds=2, keep_checkpoints=1)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(train, "make_iteration", counting)
+        a = train.train(full, str(root / "a"), progress=False)
+    n_traces = len(traces)
+    with pytest.MonkeyPatch.context() as mp, pytest.raises(KeyboardInterrupt):
+        mp.setattr(train.ck, "save", interrupted)
+        train.train(full, str(root / "b"), progress=False)
+    t = time.perf_counter()
+    b = train.train(full, str(root / "b"), resume=True, progress=False)
+    return root, a, b, (n_traces, time.perf_counter() - t)

@@ -17,11 +17,11 @@ import pytest
 from jaxform import config, parallel, train
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from test_train import TINY  # noqa: E402
+from tiny import TINY  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 def _sets(**more):
-    """test_train.TINY as --set overrides (warm-up 16: updates start within the 20-iteration segments), then `more`."""
+    """tiny.TINY as --set overrides (warm-up 16: updates start within the 20-iteration segments), then `more`."""
     flat = {f"{sec}.{k}": v for sec, kv in TINY.items() for k, v in kv.items()}
     flat = {k: str(v).replace(" ", "") for k, v in {**flat, "train.warmup": 16, **more}.items()}
     return [f"{k}={v}" for k, v in flat.items()]

@@ -16,7 +16,7 @@ from jaxform.env.observation import centroid, neighbours, scan
 from jaxform.safety import shield
 
 sys.path.insert(0, os.path.dirname(__file__))
-from test_train import tiny_sections  # noqa: E402
+from tiny import tiny_sections  # noqa: E402
 
 NO_JAX = """
 import sys

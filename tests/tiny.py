@@ -1,0 +1,24 @@
+"""The smallest training configs, shared by the tests that train (test_train, test_checkpoint,
+test_distributed, test_export) and by conftest's `runs` fixture."""
+
+from jaxform import config
+
+# The smallest config that trains end to end (tests/test_distributed.py passes it to the CLI as --set).
+TINY = {"env": {"max_steps": 30}, "filter": {"iterations": 2},
+        "agent": {"batch_size": 8, "actor_hidden": [32, 32], "critic_hidden": 16, "critic_mlp": [32, 32]},
+        "train": {"envs": 4, "iterations": 4, "segment": 2, "warmup": 8, "buffer_size": 64, "eval_episodes": 4,
+                  "eval_steps": 20}}
+
+
+def tiny_sections(**train_kw):
+    return config.load_dict({**TINY, "train": {**TINY["train"], **train_kw}})
+
+
+def stage_two(init_from, seeds=2):
+    """A stage 2 (2 cylinders) from run init_from; no update happens (the warm-up outlasts the run)."""
+    return config.load_dict({"env": {"max_steps": 30, "n_static_min": 2, "n_static_max": 2},
+                             "filter": {"iterations": 2},
+                             "agent": {"batch_size": 8, "actor_hidden": [32, 32], "critic_hidden": 16,
+                                       "critic_mlp": [32, 32]},
+                             "train": {"seeds": seeds, "envs": 4, "iterations": 2, "segment": 2, "warmup": 10_000,
+                                       "buffer_size": 64, "init_from": str(init_from)}})
