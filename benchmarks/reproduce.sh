@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Regenerate docs/reproduction.md from scratch: train every agent of the paper's table sims through
-# both curriculum stages, evaluate every protocol, write the report.
+# the paper's two curriculum stages and our third (configs/stage3_formation.yaml: the formation's weight
+# raised), evaluate every protocol, write the report.
 #
 #   bash benchmarks/reproduce.sh                 # the full budget: SEEDS=3, the configs' iterations
 #   SEEDS=1 SCALE=0.25 bash benchmarks/reproduce.sh   # a quarter of the iterations, one seed
@@ -8,8 +9,9 @@
 #   SMOKE=1 bash benchmarks/reproduce.sh         # the whole pipeline at a toy budget, to check it first
 #
 # SMOKE=1: 200 iterations per stage, 20 episodes per case, into runs/smoke_repro (docs/ untouched).
-# Full budget, SEEDS=3 JOBS=2, on the 2-core CPU of docs/: ~9-10 h of training (estimated from one agent:
-# stage 1 in 47 min alone, stage 2 in 77 min beside another), 3-4 h of evaluation.
+# Full budget, SEEDS=3 JOBS=2: ~9-10 h of training on the 2-core AMD EPYC of docs/ (one agent: stage 1
+# in 47 min alone, stage 2 in 77 min beside another), ~4 h on a 2-core Intel Xeon (stage 2 in 31 min,
+# stage 3 in 10 min), then 3-4 h of evaluation.
 # Stopped at any point, it starts again where it was: finished runs are skipped, interrupted ones resume.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -19,11 +21,13 @@ SCALE=${SCALE:-1}
 iters() { python -c "import yaml,sys; c=yaml.safe_load(open('$1'))['train']; s=c['segment']; print(max(s, int(c['iterations']*$SCALE)//s*s))"; }
 I1=$(iters configs/paper_stage1.yaml)
 I2=$(iters configs/paper_stage2.yaml)
+I3=$(iters configs/stage3_formation.yaml)
+W3=$(python -c "import yaml; print(yaml.safe_load(open('configs/stage3_formation.yaml'))['env']['w_formation_progress'])")
 SMOKE_SET=()  # added to every training command
 EV_EPISODES=()  # added to every evaluation
 REPORT=docs/reproduction.md
 if [ "$SMOKE" = 1 ]; then
-  I1=200; I2=200
+  I1=200; I2=200; I3=200
   SMOKE_SET=(--set train.segment=200 --set train.eval_episodes=20)
   EV_EPISODES=(--episodes 20)
   mkdir -p "$ROOT"
@@ -38,7 +42,7 @@ stage() {  # one training run: its name, then the train command's arguments. A r
   if [ -d "$dir/checkpoints" ]; then python -m jaxform.train --resume "$dir"; else python -m jaxform.train "$@"; fi
 }
 
-train() {  # name, then --set overrides shared by both stages
+train() {  # name, then --set overrides shared by its stages
   local name=$1; shift
   stage "${name}_stage1" --config configs/paper_stage1.yaml \
     --set train.out="$ROOT" --set train.name="${name}_stage1" --set train.seeds="$SEEDS" --set train.iterations="$I1" \
@@ -46,6 +50,10 @@ train() {  # name, then --set overrides shared by both stages
   stage "${name}_stage2" --config configs/paper_stage2.yaml \
     --set train.out="$ROOT" --set train.name="${name}_stage2" --set train.seeds="$SEEDS" --set train.iterations="$I2" \
     --set train.init_from="$ROOT/${name}_stage1" "${SMOKE_SET[@]}" "$@"
+  # stage 3's own formation weight wins over an agent's (ours_fp sets stage 1's)
+  stage "${name}_stage3" --config configs/stage3_formation.yaml \
+    --set train.out="$ROOT" --set train.name="${name}_stage3" --set train.seeds="$SEEDS" --set train.iterations="$I3" \
+    --set train.init_from="$ROOT/${name}_stage2" "${SMOKE_SET[@]}" "$@" --set env.w_formation_progress="$W3"
 }
 
 # Each agent: name, then its --set overrides. JOBS=2 trains two agents at a time: on the 2-core CPU
@@ -75,22 +83,22 @@ ev() { python -m jaxform.evaluate "$@" "${EV_EPISODES[@]}" --skip-existing; }  #
 # The table sims: every trained seed of each agent (the report gives their mean +- sd), GIFs of seed 0.
 evs() { ev "$@"; for s in $(seq 1 $((SEEDS - 1))); do ev "$@" --agent-seed "$s" --render 0; done; }
 for p in goal goal_obstacles spath; do
-  evs "$ROOT/ours_stage2" --protocol $p --filter paper
-  evs "$ROOT/ours_stage2" --protocol $p --filter certified --render "$([ "$p" = spath ] && echo 1 || echo 0)"
-  evs "$ROOT/ours_stage2" --protocol $p --filter off
-  evs "$ROOT/ours_fp_stage2" --protocol $p --filter paper
-  evs "$ROOT/ours_fp_stage2" --protocol $p --filter certified
-  evs "$ROOT/masac_stage2" --protocol $p --filter off
-  evs "$ROOT/maddpg_stage2" --protocol $p --filter off
-  evs "$ROOT/masac_filter_stage2" --protocol $p --filter paper
-  evs "$ROOT/maddpg_filter_stage2" --protocol $p --filter paper
+  evs "$ROOT/ours_stage3" --protocol $p --filter paper
+  evs "$ROOT/ours_stage3" --protocol $p --filter certified --render "$([ "$p" = spath ] && echo 1 || echo 0)"
+  evs "$ROOT/ours_stage3" --protocol $p --filter off
+  evs "$ROOT/ours_fp_stage3" --protocol $p --filter paper
+  evs "$ROOT/ours_fp_stage3" --protocol $p --filter certified
+  evs "$ROOT/masac_stage3" --protocol $p --filter off
+  evs "$ROOT/maddpg_stage3" --protocol $p --filter off
+  evs "$ROOT/masac_filter_stage3" --protocol $p --filter paper
+  evs "$ROOT/maddpg_filter_stage3" --protocol $p --filter paper
   ev dmpc --config configs/paper_stage1.yaml --set train.out="$ROOT" --protocol $p --filter off
 done
 # Our other tables with the certified check and with the paper's filter (the report shows both); GIFs of
 # the five configurations (and, above, of an S-path) come from the certified evaluation.
 for p in configs configs_obstacles more_obstacles generalisation; do
-  ev "$ROOT/ours_stage2" --protocol $p --filter certified --render "$([ "$p" = configs ] && echo 1 || echo 0)"
-  ev "$ROOT/ours_stage2" --protocol $p --filter paper
+  ev "$ROOT/ours_stage3" --protocol $p --filter certified --render "$([ "$p" = configs ] && echo 1 || echo 0)"
+  ev "$ROOT/ours_stage3" --protocol $p --filter paper
 done
-ev "$ROOT/ours_fp_stage2" --protocol more_obstacles --filter certified
+ev "$ROOT/ours_fp_stage3" --protocol more_obstacles --filter certified
 python -m jaxform.report --root "$ROOT" --out "$REPORT"

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import env
+from .env.scenarios import CONFIGS
 from .protocols import Case, cases
 from .safety.shield import filter_actions, init_memory
 
@@ -161,6 +162,12 @@ def summarise(case: Case, rec: dict) -> dict:
         row["goals_reached"] = float(np.sum(r["goals"]) / (n * case.params.path_len))
         row["target_timeouts"] = int(np.sum(r["target_timeouts"]))
         row["collisions_per_test"] = float(np.mean(out == COLLISION))
+        if case.path_tests:
+            # The whole-path mean carries each start's assembly: from three corners the robots begin
+            # ~6.7 m from their distances (docs/reproduction.md), from in_formation at them.
+            start = np.asarray([episode_params(case.params, True, i).start_id for i in range(n)]) % len(CONFIGS)
+            row["formation_error_by_start_m"] = {name: float(np.mean(r["formation_error"][start == k]))
+                                                 for k, name in enumerate(CONFIGS) if np.any(start == k)}
     return row
 
 

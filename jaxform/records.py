@@ -28,11 +28,14 @@ from .protocols import PROTOCOLS
 from . import results
 
 FILTERS = ("paper", "certified", "off")
+# The curriculum's runs, ROOT/<agent>_<stage>: the paper's two stages, then ours raising the formation's
+# weight (configs/stage3_formation.yaml; docs/reproduction.md).
+STAGES = ("stage1", "stage2", "stage3")
 
 
 def agent_dir(root: str, agent: str) -> Optional[str]:
-    """The agent's final run: stage 2 if it exists, else stage 1 (dmpc: its own directory)."""
-    for name in ((agent,) if agent == "dmpc" else (f"{agent}_stage2", f"{agent}_stage1")):
+    """The agent's final run: its last stage that exists (dmpc: its own directory)."""
+    for name in ((agent,) if agent == "dmpc" else [f"{agent}_{s}" for s in reversed(STAGES)]):
         d = os.path.join(root, name)
         if os.path.isdir(d):
             return d
@@ -103,7 +106,7 @@ def rows_by_case(evals: list) -> list:
 
 def train_wall_s(root: str, agent: str):
     """Seconds of training over the agent's stages (None for controllers and agents not trained)."""
-    walls = [t["wall_s"] for stage in ("stage1", "stage2")
+    walls = [t["wall_s"] for stage in STAGES
              if (t := training_summary(os.path.join(root, f"{agent}_{stage}")))]
     return float(sum(walls)) if walls else None
 

@@ -1,7 +1,7 @@
 """`python -m jaxform.report --root runs/repro --out docs/reproduction.md`: our numbers beside the paper's.
 
 Reads what `benchmarks/reproduce.sh` leaves under ROOT:
-  ROOT/<agent>_stage1/, ROOT/<agent>_stage2/   training runs (metrics_seed*.csv, config.yaml, eval/)
+  ROOT/<agent>_stage1/, _stage2/, _stage3/       training runs (metrics_seed*.csv, config.yaml, eval/)
   ROOT/dmpc/eval/                              the DMPC controller's evaluations
   ROOT/<dir>/eval/<protocol>_<filter>.json     written by `python -m jaxform.evaluate`
 and writes one markdown page: the paper's tables with our numbers beside them, the training-curve
@@ -101,10 +101,10 @@ def seed_cells(goals: list, obsts: list, paths: list) -> list:
 
 
 def budget(root: str, agent: str) -> str:
-    """'stage 1 + stage 2 iterations, training wall-clock' of an agent, '-' for DMPC (no training)."""
+    """'iterations of each stage, training wall-clock' of an agent, '-' for DMPC (no training)."""
     if agent == "dmpc":
         return "-"
-    runs = [training_summary(os.path.join(root, f"{agent}_stage{k}")) for k in (1, 2)]
+    runs = [training_summary(os.path.join(root, f"{agent}_{stage}")) for stage in records.STAGES]
     runs = [r for r in runs if r]
     if not runs:
         return NOT_RUN
@@ -232,7 +232,7 @@ def figures(root: str, fig_dir: str) -> list:
 
     os.makedirs(fig_dir, exist_ok=True)
     lines = []
-    for stage in ("stage1", "stage2"):
+    for stage in records.STAGES:
         runs = [os.path.join(root, f"{a}_{stage}") for a in ("ours", "ours_q", "ours_nofilter")]
         runs = [r for r in runs if glob.glob(os.path.join(r, "metrics_seed*.csv"))]
         if not runs:

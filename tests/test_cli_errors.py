@@ -78,3 +78,21 @@ def test_ctrl_c_says_where_to_resume_and_resume_goes_on(tmp_path):
     proc.send_signal(signal.SIGINT)
     proc.communicate(timeout=120)
     assert first.strip() == f"resuming {tmp_path / 'r'} from iteration {it} of 4000"
+
+
+def test_every_shipped_config_passes_the_checks_and_stage_3_continues_stage_2():
+    """Each configs/*.yaml loads through the checks the CLIs run (a config the recipe names cannot fail at
+    its start); stage 3 starts from stage 2's agents at its final entropy target with the formation's
+    weight raised, every other reward term the same."""
+    import glob
+
+    from jaxform import config as cfg_mod
+
+    paths = sorted(glob.glob(os.path.join(ROOT, "configs", "*.yaml")))
+    assert len(paths) >= 3
+    loaded = {os.path.basename(p): cfg_mod.load(p, []) for p in paths}
+    two, three = loaded["paper_stage2.yaml"], loaded["stage3_formation.yaml"]
+    assert three["env"].w_formation_progress > two["env"].w_formation_progress
+    assert three["env"].replace(w_formation_progress=0.0) == two["env"].replace(w_formation_progress=0.0)
+    assert three["agent"].target_entropy == two["agent"].target_entropy_end
+    assert three["agent"].target_entropy_iterations == 0 and three["train"].init_from.endswith("paper_stage2")

@@ -355,3 +355,44 @@ def test_read_eval_takes_the_largest_reduced_count_but_never_another_step_limit(
     (ev / "goal_certified.json").write_text(json.dumps({"rows": [{"episodes": 1000}]}))
     assert records.read_eval(str(tmp_path / "run"), "goal", "certified")["rows"][0]["episodes"] == 1000
     assert records.read_eval(str(tmp_path / "run"), "spath", "certified") is None
+
+
+def test_final_run_is_the_last_stage_and_training_time_sums_every_stage(tmp_path):
+    """records.agent_dir: stage 3 where it exists, else stage 2, else stage 1; train_wall_s and the report's
+    budget cell over every stage that ran (100 + 50 + 20 s, by hand)."""
+    from jaxform import records, report
+
+    assert records.agent_dir(str(tmp_path), "ours") is None
+    for stage, wall, it in (("stage1", 100.0, 30000), ("stage2", 50.0, 30000), ("stage3", 20.0, 6000)):
+        d = tmp_path / f"ours_{stage}"
+        d.mkdir()
+        cols = {c: "1" for c in train.COLUMNS}
+        cols.update(wall_s=str(wall), env_steps="64", iteration=str(it))
+        (d / "metrics_seed0.csv").write_text(",".join(cols) + "\n" + ",".join(cols.values()) + "\n")
+        assert records.agent_dir(str(tmp_path), "ours") == str(d)
+    assert records.train_wall_s(str(tmp_path), "ours") == pytest.approx(170.0)
+    assert report.budget(str(tmp_path), "ours") == "30k + 30k + 6k it, 3 min"
+
+
+def test_spath_formation_error_by_start_configuration_by_hand():
+    """An S-path row splits the formation error by start configuration: test i starts from configuration
+    (i % 15) % 5, so with episode i's error = i, configuration k's mean is (k + (k + 5) + (k + 10)) / 3 = k + 5;
+    the env puts test 1 (three_corners) at the arena's corners, and the markdown names each."""
+    import jax
+
+    from jaxform import results
+    from jaxform.env.scenarios import CONFIGS
+
+    case = protocols.cases("spath", P)[0]
+    n = 15
+    rec = {"outcome": np.ones(n, int), "length": np.full(n, 600), "goals": np.full(n, 6), "target_timeouts": np.zeros(n, int),
+           "stuck": np.zeros(n, bool), "hit": np.zeros(n, int), "passive": np.zeros(n, bool),
+           "formation_error": np.arange(n, dtype=float), "final_formation_error": np.zeros(n), "interventions": np.zeros(n),
+           "min_clearance": np.ones(n), "return": np.zeros(n)}
+    row = episodes.summarise(protocols.Case(case.label, case.params, n, case.steps, True), rec)
+    assert row["formation_error_by_start_m"] == {name: pytest.approx(k + 5.0) for k, name in enumerate(CONFIGS)}
+    assert CONFIGS[1] == "three_corners"
+    _, s = env.reset(jax.random.PRNGKey(0), episodes.episode_params(case.params, True, 1))
+    np.testing.assert_allclose(np.abs(np.asarray(s.pose[:, :2])), P.goal_half, atol=0.21)
+    text = results.markdown({"protocol": "spath", "rows": [dict(row, time_std_s=0.0)]})
+    assert "three_corners 6.00" in text and "face_to_face 9.00" in text
