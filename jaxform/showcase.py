@@ -10,8 +10,8 @@ from __future__ import annotations
 import os
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-PRETRAINED = os.path.join(REPO, "pretrained", "quarter_fp1000")
-CHECKPOINT = 30000
+PRETRAINED = os.path.join(REPO, "pretrained", "recipe")  # the recipe's three stages, seed 0 shown
+CHECKPOINT = 6000
 
 
 def show(run_dir: str, seed: int = 0) -> list[str]:

@@ -123,7 +123,7 @@ def test_export_reports_a_missing_run_in_one_line(tmp_path, capsys):
 @pytest.mark.slow
 def test_the_committed_agent_loads_and_reaches_targets(tmp_path):
     """pretrained/ (what the main job shows): its actor loads from its config alone, and under the
-    certified filter it reaches most single-goal targets (88.7% recorded over 300 trials)."""
+    certified filter it reaches most single-goal targets (its seed 0 recorded over 1,000 trials)."""
     from jaxform import evaluate, showcase
 
     res = evaluate.evaluate_run(showcase.PRETRAINED, "goal", 40, filter_mode="certified",
