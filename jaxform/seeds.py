@@ -164,8 +164,13 @@ def cases(run: str, protocol: str, filt: str, seeds, overrides=()) -> dict:
         raise SystemExit(f"{run}, {protocol}: {e}") from None
     cases = {}
     for case, rows in per_case:
-        per_seed = {k: [float(r[k]) for r in rows] for k in KEYS + ("final_formation_error_m",) if k in rows[0]}
+        per_seed = {k: [float(r[k]) for r in rows] for k in KEYS + ("formation_error_m", "final_formation_error_m")
+                    if k in rows[0]}
         cases[case] = {**per_seed, **{f"{k}_mean_sd": (float(np.mean(v)), float(np.std(v))) for k, v in per_seed.items()}}
+        if all("formation_error_by_start_m" in r for r in rows):  # S-paths: each start configuration's mean
+            by = {k: [r["formation_error_by_start_m"][k] for r in rows] for k in rows[0]["formation_error_by_start_m"]}
+            cases[case]["formation_error_by_start_m_mean_sd"] = {k: (float(np.mean(v)), float(np.std(v)))
+                                                                 for k, v in by.items()}
     return {"run": run, "protocol": protocol, "filter": filt, "agent_seeds": seeds, "overrides": list(overrides),
             "cases": cases}
 

@@ -201,6 +201,16 @@ def test_seeds_cases_by_hand(tmp_path, capsys):
     assert "| 3 dynamic | success 60.0 ± 10.0%" in out and "| final formation 0.40 ± 0.10 m" in out
     with pytest.raises(SystemExit, match=r"seed\(s\) \[2\]"):
         seeds.main(args + ["--agent-seeds", "0,2"])
+    # S-paths: each start configuration's mean over the seeds, (0.2 + 0.4) / 2 = 0.3, sd 0.1
+    for tag, x in (("", 0.2), ("_seed1", 0.4)):
+        (run / "eval" / f"spath_certified{tag}.json").write_text(json.dumps({"rows": [
+            {"case": "S-path", "success": 1.0, "collision": 0.0, "timeout": 0.0, "formation_error_m": x,
+             "formation_error_by_start_m": {"in_formation": x, "three_corners": 2 * x}}]}))
+    sp = json.load(open(seeds.main(["cases", str(run), "--protocol", "spath", "--agent-seeds", "0,1", "--name",
+                                    str(tmp_path / "sp")])))["records"][0]["cases"]["S-path"]
+    assert sp["formation_error_m_mean_sd"] == pytest.approx([0.3, 0.1])
+    assert sp["formation_error_by_start_m_mean_sd"] == {"in_formation": pytest.approx([0.3, 0.1]),
+                                                        "three_corners": pytest.approx([0.6, 0.2])}
     # `all`: every seed the run trained (its config's train.seeds), here 2, then 3 with one not evaluated
     (run / "config.yaml").write_text("env: {}\ntrain:\n  seeds: 2\n")
     rec_all = json.load(open(seeds.main(args + ["--agent-seeds", "all"])))["records"][0]
