@@ -246,18 +246,18 @@ def test_gated_solver_routes_each_robot_to_its_lane(m, group, share):
 def test_gated_filter_across_environments_matches_one_environment_at_a_time():
     """filter_actions on (E, N) robots compacts across environments, and gives each robot what the
     one-environment call gives it when no group overflows."""
-    from jaxform.safety.shield import filter_actions
+    from jaxform.safety.shield import filter_actions, init_memory
 
     p = env.EnvParams(n_robots=3, n_static_max=1)
     obs, states = jax.jit(jax.vmap(env.reset, (0, None)))(jax.random.split(jax.random.PRNGKey(3), 24), p)
     fp = FilterParams(solver="gated", iterations=3, screened=2, screen=1, newton=1, cg_iterations=2,
                       gate_group=16, gate_share=1.0, gate=0.9)
     a_rl = jax.random.uniform(jax.random.PRNGKey(4), (24, 3, 2), minval=jnp.array([0.0, -0.75]), maxval=0.75)
-    warm = jnp.zeros((24, 3, 20, 2))
-    a, w, info = jax.jit(lambda *v: filter_actions(fp, p, *v))(states.pose, obs, a_rl, warm)
-    assert a.shape == (24, 3, 2) and w.shape == (24, 3, 20, 2) and info["exact"].shape == (24, 3)
+    mem = init_memory(fp, p, (24,))
+    a, m, info = jax.jit(lambda *v: filter_actions(fp, p, *v))(states.pose, obs, a_rl, mem)
+    assert a.shape == (24, 3, 2) and m["warm"].shape == (24, 3, 20, 2) and info["exact"].shape == (24, 3)
     assert 0 < float(np.mean(info["exact"])) < 1 and not np.any(info["overflow"])
-    one = jax.jit(jax.vmap(lambda *v: filter_actions(fp, p, *v)))(states.pose, obs, a_rl, warm)
+    one = jax.jit(jax.vmap(lambda *v: filter_actions(fp, p, *v)))(states.pose, obs, a_rl, mem)
     np.testing.assert_allclose(np.asarray(a), np.asarray(one[0]), atol=2e-3)
     np.testing.assert_array_equal(np.asarray(info["exact"]), np.asarray(one[2]["exact"]))
 
