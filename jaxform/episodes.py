@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import env
-from .env.scenarios import CONFIGS
+from .env.scenarios import CONFIGS, path_start_config
 from .protocols import Case, cases
 from .safety.shield import filter_actions, init_memory
 
@@ -165,7 +165,7 @@ def summarise(case: Case, rec: dict) -> dict:
         if case.path_tests:
             # The whole-path mean carries each start's assembly: from three corners the robots begin
             # ~6.7 m from their distances (docs/reproduction.md), from in_formation at them.
-            start = np.asarray([episode_params(case.params, True, i).start_id for i in range(n)]) % len(CONFIGS)
+            start = np.asarray([path_start_config(episode_params(case.params, True, i).start_id) for i in range(n)])
             row["formation_error_by_start_m"] = {name: float(np.mean(r["formation_error"][start == k]))
                                                  for k, name in enumerate(CONFIGS) if np.any(start == k)}
     return row

@@ -84,8 +84,7 @@ def markdown(result: dict) -> str:
                   " / ".join(pct(r.get(f"collision_{k}", float("nan"))) for k in HIT_KINDS),
                   pct(r.get("collision_passive", float("nan")))])
         lines.append("| " + " | ".join(cells) + " |")
-    by_start = [r for r in result["rows"] if r.get("formation_error_by_start_m")]
-    for r in by_start:
+    for r in (r for r in result["rows"] if r.get("formation_error_by_start_m")):
         lines.append(f"\n{r['case']}, formation error by start configuration (m): " +
                      ", ".join(f"{k} {v:.2f}" for k, v in r["formation_error_by_start_m"].items()))
     return "\n".join(lines) + "\n"

@@ -85,7 +85,7 @@ def _reset_from(u: Draws, params: EnvParams) -> EnvState:
         start_id = jnp.where(p.start_id >= 0, p.start_id, u.randint((), 0, scenarios.N_PATH_STARTS))
         # The 15 start configurations are fixed layouts: the same for every path and episode.
         fixed = Draws(jax.random.fold_in(jax.random.PRNGKey(15), start_id), scenarios.reset_draws(p))
-        pose = scenarios.sample_robots_by_id(fixed, p, d_ref, start_id % len(scenarios.CONFIGS))
+        pose = scenarios.sample_robots_by_id(fixed, p, d_ref, scenarios.path_start_config(start_id))
         scale = jnp.minimum(1.0, scenarios.target_half(p, d_ref) / 3.0)
         targets = scenarios.s_path(p, path_id) * scale
     else:

@@ -25,6 +25,11 @@ N_PATHS = 8
 N_PATH_STARTS = 15
 
 
+def path_start_config(start_id):
+    """The index into CONFIGS of S-path start `start_id` (0..14; an int or a traced array)."""
+    return start_id % len(CONFIGS)
+
+
 def first_true(valid: jax.Array, values: jax.Array) -> jax.Array:
     """values[i] for the first i with valid[i] (values[0] if none), without argmax or gather."""
     k = valid.shape[0]
