@@ -3,7 +3,7 @@ sd over seeds, written with the machine and the command to benchmarks/results/NA
 
     python -m jaxform.seeds training RUN [RUN ...] [--rows N]          metrics: formation error, goals, collisions
     python -m jaxform.seeds sims RUN [RUN ...] [--filter F] [--agent-seeds 0,1,2]   table sims cells per seed
-    python -m jaxform.seeds cases RUN [RUN ...] --protocol P [--filter F] [--agent-seeds 0,1,2]   per case
+    python -m jaxform.seeds cases RUN [RUN ...] --protocol P[,P...] [--filter F] [--agent-seeds 0,1,2]   per case
     python -m jaxform.seeds rate RUN [RUN ...]                        iterations/s after the first segment
     (each with [--name NAME] [--set SECTION.KEY=VALUE ...]; sims and cases read the evaluations run with
     those overrides, `python -m jaxform.evaluate RUN --agent-seed S --set ...`)
@@ -24,6 +24,7 @@ import yaml
 from .checkpoint import load_sections
 from .config import ArgumentParser, eval_tags
 from .env import EnvParams
+from .protocols import PROTOCOLS
 from .records import read_eval, rows_by_case, training_summary
 from .report import cpu_name, sims_cells
 
@@ -201,7 +202,7 @@ def main(argv=None) -> str:
     ap.add_argument("runs", nargs="+")
     ap.add_argument("--name", default=None, help="benchmarks/results/NAME.json (default: seeds_WHAT)")
     ap.add_argument("--rows", type=int, default=0, help="training: only the first N logged rows of each run (0: all)")
-    ap.add_argument("--protocol", default=None, help="cases: the protocol")
+    ap.add_argument("--protocol", default=None, help="cases: the protocol, or several as P,P,... (a record each)")
     ap.add_argument("--filter", default=None, choices=("paper", "certified", "off"),
                     help="sims, cases: the evaluations' filter (default: paper for sims, certified for cases)")
     ap.add_argument("--agent-seeds", default="0", metavar="S,S,...",
@@ -230,13 +231,17 @@ def main(argv=None) -> str:
         return write_results(name, records)
     seeds, tags = parse_seeds(args.agent_seeds), eval_tags((), args.set)  # as jaxform.evaluate names its files
     if args.what == "cases":
-        if not args.protocol:
+        protocols = [x for x in (args.protocol or "").split(",") if x]
+        if not protocols:
             raise SystemExit("--protocol: required for cases")
-        records = [cases(r, args.protocol, args.filter or "certified", seeds, tags) for r in args.runs]
+        bad = [x for x in protocols if x not in PROTOCOLS]
+        if bad:
+            raise SystemExit(f"--protocol: {bad[0]!r} is not one of {', '.join(PROTOCOLS)}")
+        records = [cases(r, p, args.filter or "certified", seeds, tags) for r in args.runs for p in protocols]
         for rec in records:
             for case, c in rec["cases"].items():
                 form = c.get("final_formation_error_m_mean_sd")
-                print(f"{rec['run']} | {case} | " + " | ".join(
+                print(f"{rec['run']} | {rec['protocol']} | {case} | " + " | ".join(
                     f"{k} {100 * c[f'{k}_mean_sd'][0]:.1f} ± {100 * c[f'{k}_mean_sd'][1]:.1f}%" for k in KEYS)
                       + (f" | final formation {form[0]:.2f} ± {form[1]:.2f} m" if form else ""))
         return write_results(name, records)

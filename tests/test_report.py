@@ -211,6 +211,16 @@ def test_seeds_cases_by_hand(tmp_path, capsys):
     assert sp["formation_error_m_mean_sd"] == pytest.approx([0.3, 0.1])
     assert sp["formation_error_by_start_m_mean_sd"] == {"in_formation": pytest.approx([0.3, 0.1]),
                                                         "three_corners": pytest.approx([0.6, 0.2])}
+    # several protocols: a record each, in the order given; an unknown one is named before anything is read
+    for tag, x in (("", 0.9), ("_seed1", 0.8)):
+        (run / "eval" / f"goal_certified{tag}.json").write_text(json.dumps({"rows": [
+            {"case": "no obstacles", "success": x, "collision": 0.0, "timeout": 1 - x}]}))
+    both = json.load(open(seeds.main(["cases", str(run), "--protocol", "goal,spath", "--agent-seeds", "0,1", "--name",
+                                      str(tmp_path / "both")])))["records"]
+    assert [r["protocol"] for r in both] == ["goal", "spath"] and both[1]["cases"]["S-path"] == sp
+    assert both[0]["cases"]["no obstacles"]["success_mean_sd"] == pytest.approx([0.85, 0.05])
+    with pytest.raises(SystemExit, match="--protocol: 'gaol' is not one of"):
+        seeds.main(["cases", str(run), "--protocol", "goal,gaol"])
     # `all`: every seed the run trained (its config's train.seeds), here 2, then 3 with one not evaluated
     (run / "config.yaml").write_text("env: {}\ntrain:\n  seeds: 2\n")
     rec_all = json.load(open(seeds.main(args + ["--agent-seeds", "all"])))["records"][0]
