@@ -1,7 +1,7 @@
 """The evasion layer (safety/evade.py) on a trained agent: moving obstacles, static ones, and obstacles
 faster than the layer assumes.
 
-    python benchmarks/evade.py [--run pretrained/quarter_fp1000] [--checkpoint ITER] [--episodes 1000]
+    python benchmarks/evade.py [--run pretrained/recipe] [--checkpoint ITER] [--episodes 1000]
                                [--agent-seeds 0 1 2] [--cases dynamic static fast] [--name evade]
 
 Each case runs the agent through the certified filter without and with `filter.evade`, on the same
@@ -27,7 +27,7 @@ KEYS = ("success", "collision", "collision_passive", "collision_active", "timeou
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--run", default="pretrained/quarter_fp1000")
+    ap.add_argument("--run", default="pretrained/recipe")
     ap.add_argument("--checkpoint", type=int, default=None, help="default: the latest full checkpoint, else the latest actors")
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--agent-seeds", type=int, nargs="+", default=[0], help="trained seeds to evaluate (mean and sd over them)")
