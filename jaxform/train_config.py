@@ -58,5 +58,6 @@ def check_agent(c: AgentConfig) -> AgentConfig:
     req(0 < c.tau <= 1, "tau", "must be in (0, 1]")
     req(c.lr > 0, "lr", "must be positive")
     req(c.batch_size >= 1, "batch_size", "must be at least 1")
+    req(c.preact_reg >= 0, "preact_reg", "must be non-negative (0: no penalty)")
     req(c.target_entropy_iterations >= 0, "target_entropy_iterations", "must be non-negative (0: a constant target)")
     return c

@@ -126,3 +126,33 @@ def test_an_update_late_in_the_schedule_is_the_update_with_the_final_target():
     # differs by 0.1 x (-2 - -10) between the two ends of the schedule
     mu = lambda learner: float(learner.alpha_opt[0].mu)  # noqa: E731
     assert mu(late) - mu(early) == pytest.approx(0.8, rel=1e-5)
+
+
+@pytest.mark.parametrize("reg", [0.0, 1e-3])
+def test_maddpg_actor_leaves_tanh_saturation_only_with_the_pre_activation_penalty(reg):
+    """An actor saturated at v = 0 (pre-tanh u = -30, as stage 1 left two of three MADDPG seeds without
+    the penalty): tanh's slope there is 4 sech^2 ~ 1e-25, so the critic's gradient cannot move it; the
+    penalty's gradient 2 reg u / size can, and Adam turns it into a step of about lr toward u = 0."""
+    from jaxform.agents import maddpg
+    from jaxform.agents.networks import Actor
+
+    c = masac.AgentConfig(algorithm="maddpg", critic="central", actor_hidden=(32, 32), critic_mlp=(32, 32),
+                          preact_reg=reg)
+    learner = maddpg.init(jax.random.PRNGKey(0), c, 3, 52)
+    # the last layer: zero weights, bias -30 on every output, so u = -30 for any observation
+    params = jax.tree_util.tree_map_with_path(
+        lambda path, x: jnp.full_like(x, -30.0) if "bias" in str(path[-1]) and x.shape == (4,)
+        else (jnp.zeros_like(x) if x.shape[-1:] == (4,) else x), learner.actor)
+    learner = learner.replace(actor=params)
+    b = batch()
+    u0 = Actor(c.actor_hidden).apply(learner.actor, b["obs"])[0]
+    np.testing.assert_allclose(u0, -30.0)
+    new, _ = jax.jit(lambda l: maddpg.update(l, b, jax.random.PRNGKey(1), c, BOUNDS))(learner)
+    u1 = Actor(c.actor_hidden).apply(new.actor, b["obs"])[0]
+    step = float(jnp.mean(u1 - u0))
+    if reg == 0.0:
+        assert abs(step) < 1e-6
+    else:
+        # Adam's first step moves each last-layer parameter by ~lr toward u = 0: the bias by lr, each
+        # weight by lr against its (non-negative ReLU) input, so u by lr (1 + sum of the inputs)
+        assert step > c.lr

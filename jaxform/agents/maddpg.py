@@ -1,5 +1,6 @@
 """MADDPG (Lowe et al. 2017), the paper's second learning baseline: deterministic actors, one
-centralized critic per robot output, target actor and critic, Gaussian exploration noise.
+centralized critic per robot output, target actor and critic, Gaussian exploration noise, and the
+reference code's penalty on the pre-tanh action, which keeps the actor out of tanh's flat tails.
 
 Same interface as masac: init, explore, update; the actor network is masac's (its mean is the
 deterministic action), so policy.load and evaluation work unchanged.
@@ -69,7 +70,9 @@ def update(learner: Learner, batch, key, c: AgentConfig, bounds, iteration=0):  
     pc = optax.apply_updates(learner.critic, upd)
 
     def actor_loss(pa):
-        return -jnp.mean(critic.apply(pc, batch["obs"], _act(actor, pa, batch["obs"], bounds)))
+        u, _ = actor.apply(pa, batch["obs"])  # pre-tanh (B, N, 2)
+        q = critic.apply(pc, batch["obs"], squash(u, *bounds))
+        return -jnp.mean(q) + c.preact_reg * jnp.mean(u ** 2)
 
     la, ga = jax.value_and_grad(actor_loss)(learner.actor)
     upd, actor_opt = opt.update(ga, learner.actor_opt, learner.actor)

@@ -37,6 +37,10 @@ class AgentConfig:
     target_entropy_end: float = -2.0
     target_entropy_iterations: int = struct.field(pytree_node=False, default=0)
     explore_std: float = 0.1  # MADDPG: Gaussian exploration noise, as a fraction of the control range
+    # MADDPG: weight of the mean squared pre-tanh action in the actor loss (Lowe et al.'s code: 1e-3).
+    # Without it the deterministic actor saturates (|u| of 10-36 after stage 1), where tanh passes no
+    # gradient: every seed stood still or spun at 0% success (docs/evaluation.md).
+    preact_reg: float = 1e-3
 
 
 @struct.dataclass
