@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Regenerate docs/reproduction.md from scratch: train every agent of the paper's table sims through
-# the paper's two curriculum stages and our third (configs/stage3_formation.yaml: the formation's weight
-# raised), evaluate every protocol, write the report.
+# the paper's two curriculum stages, ours also through our third (configs/stage3_formation.yaml: the
+# formation's weight raised; part of our method, not of the paper's training, and it costs MASAC most of
+# its success: docs/reproduction.md), evaluate every protocol, write the report.
 #
 #   bash benchmarks/reproduce.sh                 # the full budget: SEEDS=3, the configs' iterations
 #   SEEDS=1 SCALE=0.25 bash benchmarks/reproduce.sh   # a quarter of the iterations, one seed
@@ -42,29 +43,30 @@ stage() {  # one training run: its name, then the train command's arguments. A r
   if [ -d "$dir/checkpoints" ]; then python -m jaxform.train --resume "$dir"; else python -m jaxform.train "$@"; fi
 }
 
-train() {  # name, then --set overrides shared by its stages
-  local name=$1; shift
+train() {  # name, its stage count (2: the paper's; 3: and ours), then --set overrides shared by its stages
+  local name=$1 stages=$2; shift 2
   stage "${name}_stage1" --config configs/paper_stage1.yaml \
     --set train.out="$ROOT" --set train.name="${name}_stage1" --set train.seeds="$SEEDS" --set train.iterations="$I1" \
     "${SMOKE_SET[@]}" "$@"
   stage "${name}_stage2" --config configs/paper_stage2.yaml \
     --set train.out="$ROOT" --set train.name="${name}_stage2" --set train.seeds="$SEEDS" --set train.iterations="$I2" \
     --set train.init_from="$ROOT/${name}_stage1" "${SMOKE_SET[@]}" "$@"
+  if [ "$stages" -lt 3 ]; then return; fi
   # stage 3's own formation weight wins over an agent's (ours_fp sets stage 1's)
   stage "${name}_stage3" --config configs/stage3_formation.yaml \
     --set train.out="$ROOT" --set train.name="${name}_stage3" --set train.seeds="$SEEDS" --set train.iterations="$I3" \
     --set train.init_from="$ROOT/${name}_stage2" "${SMOKE_SET[@]}" "$@" --set env.w_formation_progress="$W3"
 }
 
-# Each agent: name, then its --set overrides. JOBS=2 trains two agents at a time: on the 2-core CPU
+# Each agent: name, stages, then its --set overrides. JOBS=2 trains two agents at a time: on the 2-core CPU
 # that gave ~1.5x the throughput of one (one training program does not keep both cores busy).
-AGENTS=("ours"
-        "ours_nofilter --set filter.mode=off"
-        "masac --set agent.critic=central --set filter.mode=off"
-        "masac_filter --set agent.critic=central"
-        "maddpg --set agent.algorithm=maddpg --set agent.critic=central --set filter.mode=off"
-        "maddpg_filter --set agent.algorithm=maddpg --set agent.critic=central"
-        "ours_fp --set env.w_formation_progress=2000")  # the formation's shaping from stage 1 on (ours: stage 2 only)
+AGENTS=("ours 3"
+        "ours_nofilter 3 --set filter.mode=off"
+        "masac 2 --set agent.critic=central --set filter.mode=off"
+        "masac_filter 2 --set agent.critic=central"
+        "maddpg 2 --set agent.algorithm=maddpg --set agent.critic=central --set filter.mode=off"
+        "maddpg_filter 2 --set agent.algorithm=maddpg --set agent.critic=central"
+        "ours_fp 3 --set env.w_formation_progress=2000")  # the formation's shaping from stage 1 on (ours: stage 2 only)
 JOBS=${JOBS:-1}
 mkdir -p "$ROOT/logs"
 running=0
@@ -88,10 +90,10 @@ for p in goal goal_obstacles spath; do
   evs "$ROOT/ours_stage3" --protocol $p --filter off
   evs "$ROOT/ours_fp_stage3" --protocol $p --filter paper
   evs "$ROOT/ours_fp_stage3" --protocol $p --filter certified
-  evs "$ROOT/masac_stage3" --protocol $p --filter off
-  evs "$ROOT/maddpg_stage3" --protocol $p --filter off
-  evs "$ROOT/masac_filter_stage3" --protocol $p --filter paper
-  evs "$ROOT/maddpg_filter_stage3" --protocol $p --filter paper
+  evs "$ROOT/masac_stage2" --protocol $p --filter off
+  evs "$ROOT/maddpg_stage2" --protocol $p --filter off
+  evs "$ROOT/masac_filter_stage2" --protocol $p --filter paper
+  evs "$ROOT/maddpg_filter_stage2" --protocol $p --filter paper
   ev dmpc --config configs/paper_stage1.yaml --set train.out="$ROOT" --protocol $p --filter off
 done
 # Our other tables with the certified check and with the paper's filter (the report shows both); GIFs of

@@ -136,6 +136,28 @@ def test_reproduce_script_skips_finished_runs_and_resumes_interrupted_ones(tmp_p
         f"python -m jaxform.train --resume {root}/cut", "python -m jaxform.train --config c.yaml --set train.name=new"]
 
 
+
+def test_reproduce_script_gives_the_baselines_the_papers_two_stages_and_ours_three():
+    """Stage 3 is part of our method: every agent named ours* goes through it, the baselines stop after
+    the paper's two stages, and each agent is evaluated at the stage it ends at."""
+    import re
+    import subprocess
+
+    script = open(os.path.join(CONFIGS, "..", "benchmarks", "reproduce.sh")).read()
+    train_fn = script[script.index("train() {"):script.index("\n}\n", script.index("train() {")) + 3]
+    agents = re.search(r"AGENTS=\((.*?)\)  #", script, re.S).group(1)
+    names = re.findall(r'"(\w+) ', agents)
+    body = ('ROOT=r; SEEDS=1; I1=1; I2=2; I3=3; W3=9; SMOKE_SET=()\nstage() { echo "$1"; }\n' + train_fn
+            + f"AGENTS=({agents})\n" + 'for spec in "${AGENTS[@]}"; do train $spec; done\n')
+    runs = subprocess.run(["bash", "-c", body], check=True, capture_output=True, text=True).stdout.split()
+    assert set(names) == {"ours", "ours_nofilter", "masac", "masac_filter", "maddpg", "maddpg_filter", "ours_fp"}
+    for name in names:
+        last = 3 if name.startswith("ours") else 2
+        assert [r for r in runs if r.rsplit("_stage", 1)[0] == name] == [f"{name}_stage{k}" for k in range(1, last + 1)]
+        evaluated = set(re.findall(rf'ROOT/{name}_stage(\d)" --protocol', script))
+        assert evaluated <= {str(last)}, (name, evaluated)
+
+
 def test_reproduction_json_records_by_hand(tmp_path):
     """records.write: one record per (agent, filter, protocol, case) of each agent's final run, means and
     population sds over the seeds evaluated, the S-path's success as its goals, training time over both
