@@ -38,8 +38,8 @@ class AgentConfig:
     target_entropy_iterations: int = struct.field(pytree_node=False, default=0)
     explore_std: float = 0.1  # MADDPG: Gaussian exploration noise, as a fraction of the control range
     # MADDPG: weight of the mean squared pre-tanh action in the actor loss (Lowe et al.'s code: 1e-3).
-    # Without it the deterministic actor saturates (|u| of 10-36 after stage 1), where tanh passes no
-    # gradient: every seed stood still or spun at 0% success (docs/evaluation.md).
+    # Without it the deterministic actor saturates (|u| of 11-36 on v after stage 1), where tanh passes no
+    # gradient: two of three seeds never moved (3.4% mean success after stage 2; docs/reproduction.md).
     preact_reg: float = 1e-3
 
 
