@@ -31,16 +31,12 @@ SIMS_ROWS = (("Ours", "ours", "paper"), ("Ours, certified filter", "ours", "cert
              ("MASAC", "masac", "off"), ("MADDPG", "maddpg", "off"),
              ("DMPC", "dmpc", "off"), ("Ours without filter", "ours", "off"),
              ("MASAC + filter", "masac_filter", "paper"), ("MADDPG + filter", "maddpg_filter", "paper"),
-             ("Ours, the baselines' budget", "ours_q", "paper"),
-             ("MASAC + filter, our agent's budget", "masac_filter_full", "paper"),
-             ("MADDPG + filter, our agent's budget", "maddpg_filter_full", "paper"),
-             ("MASAC, our agent's budget", "masac_full", "off"),
-             ("MADDPG, our agent's budget", "maddpg_full", "off"),
+             ("MADDPG, without agent.preact_reg", "nopreact_maddpg", "off"),
              ("Ours, formation shaping from stage 1", "ours_fp", "paper"),
              ("Ours, formation shaping from stage 1, certified filter", "ours_fp", "certified"))
-# Rows shown only when their agent was trained: our agent at the baselines' budget, baselines at ours,
-# our agent with the formation's shaping term (env.w_formation_progress).
-OPTIONAL_AGENTS = ("ours_q", "masac_filter_full", "maddpg_filter_full", "masac_full", "maddpg_full", "ours_fp")
+# Rows shown only when their agent was trained: MADDPG without the reference code's pre-tanh penalty (an
+# ablation), our agent with the formation's shaping term from stage 1 (env.w_formation_progress).
+OPTIONAL_AGENTS = ("nopreact_maddpg", "ours_fp")
 
 # ../shared/spec.md (paper table sims): no obstacles (success, collisions, timeout) %, with obstacles,
 # S-path (goals reached %, time s, collisions, formation error m).
@@ -106,8 +102,8 @@ def budget(root: str, agent: str) -> str:
         return "-"
     runs = [training_summary(os.path.join(root, f"{agent}_{stage}")) for stage in records.STAGES]
     runs = [r for r in runs if r]
-    if not runs:
-        return NOT_RUN
+    if not runs:  # a copy without its metrics (pretrained/, checkpoint.slim) was trained, but not here
+        return "no training log" if agent_dir(root, agent) else NOT_RUN
     its = " + ".join(f"{r['iteration'] / 1000:g}k" if r["iteration"] >= 1000 else str(r["iteration"]) for r in runs)
     return f"{its} it, {sum(r['wall_s'] for r in runs) / 60:.0f} min"
 
@@ -233,7 +229,7 @@ def figures(root: str, fig_dir: str) -> list:
     os.makedirs(fig_dir, exist_ok=True)
     lines = []
     for stage in records.STAGES:
-        runs = [os.path.join(root, f"{a}_{stage}") for a in ("ours", "ours_q", "ours_nofilter")]
+        runs = [os.path.join(root, f"{a}_{stage}") for a in ("ours", "ours_nofilter")]
         runs = [r for r in runs if glob.glob(os.path.join(r, "metrics_seed*.csv"))]
         if not runs:
             lines.append(f"- training curves, {stage}: _{NOT_RUN}_")

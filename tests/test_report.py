@@ -237,6 +237,11 @@ def test_final_run_is_the_last_stage_and_training_time_sums_every_stage(tmp_path
         assert records.agent_dir(str(tmp_path), "ours") == str(d)
     assert records.train_wall_s(str(tmp_path), "ours") == pytest.approx(170.0)
     assert report.budget(str(tmp_path), "ours") == "30k + 30k + 6k it, 3 min"
+    # a trained copy without its metrics (pretrained/) is not "not run"; an agent with no directory is
+    (tmp_path / "masac_stage2").mkdir()
+    assert report.budget(str(tmp_path), "masac") == "no training log"
+    assert records.train_wall_s(str(tmp_path), "masac") is None
+    assert report.budget(str(tmp_path), "maddpg") == "not run"
 
 
 def test_spath_formation_error_by_start_configuration_by_hand():
