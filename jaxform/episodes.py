@@ -172,10 +172,11 @@ def summarise(case: Case, rec: dict) -> dict:
 
 
 def evaluate(act: Callable, protocol: str, p: env.EnvParams, fp, episodes: Optional[int] = None, seed: int = 0,
-             steps: int = 500) -> dict:
-    """Every case of `protocol`; returns {"protocol", "filter", "seed", "rows": [...], "records": [...]}."""
+             steps: int = 500, stuck_ends: bool = False) -> dict:
+    """Every case of `protocol`; returns {"protocol", "filter", "seed", "steps", "stuck_ends", "rows": [...],
+    "records": [...]}. stuck_ends: see protocols.cases."""
     rows, records = [], []
-    for i, case in enumerate(cases(protocol, p, episodes, steps)):
+    for i, case in enumerate(cases(protocol, p, episodes, steps, stuck_ends)):
         env.check_env_params(case.params)
         t0 = time.perf_counter()
         rec = case_records(act, case, fp, seed, i)
@@ -183,7 +184,8 @@ def evaluate(act: Callable, protocol: str, p: env.EnvParams, fp, episodes: Optio
         row["wall_s"] = round(time.perf_counter() - t0, 2)
         rows.append(row)
         records.append(jax.tree.map(np.asarray, rec))
-    return {"protocol": protocol, "filter": fp.mode, "seed": seed, "steps": steps, "rows": rows, "records": records}
+    return {"protocol": protocol, "filter": fp.mode, "seed": seed, "steps": steps, "stuck_ends": stuck_ends,
+            "rows": rows, "records": records}
 
 
 def replay(key, act, case: Case, fp, i: int):

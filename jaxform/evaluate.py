@@ -29,14 +29,14 @@ CONTROLLERS = ("dmpc", "heuristic")
 
 
 def render_episodes(out_dir: str, act: Callable, protocol: str, p, fp, k: int, seed: int, steps: int, episodes=None,
-                    *, stem: str):
+                    *, stem: str, stuck_ends: bool = False):
     """GIFs of the first k episodes of every case, replayed with the same keys as the evaluation, named
     STEM_CASE_EPISODE.gif: the stem of the evaluation's JSON (protocol, filter, checkpoint, agent seed,
     overrides), so that a render under one filter or seed does not replace another's."""
     from . import render
 
     paths = []
-    for i, case in enumerate(cases(protocol, p, episodes, steps)):
+    for i, case in enumerate(cases(protocol, p, episodes, steps, stuck_ends)):
         keys = episode_keys(seed, i, case.episodes)
         for e in range(min(k, case.episodes)):
             states, horizons, n, outcome = replay(keys[e], act, case, fp, e)
@@ -87,7 +87,7 @@ def evaluate_run(run: str, protocol: str = "goal", episodes: Optional[int] = Non
     RUN/eval/<protocol>_<filter>[_it<checkpoint>][_seed<agent_seed>][_<overlay>...][_<override>...].json
     and .md. Seed 0 has no `_seed` part, so a one-seed run's files keep their names. overlays: config files
     (`config.overlay`) laid over the run's config before the overrides, named in the files by their stem.
-    skip_existing: return that JSON instead when it exists with the same seed and steps (it is written
+    skip_existing: return that JSON instead when it exists with the same seed, steps and stuck rule (it is written
     last, after any GIFs, so it marks a finished evaluation; for scripts that resume)."""
     given = list(overrides)
     laid = [{"file": path, "overrides": cfg_mod.overlay(path)} for path in overlays]  # what each file held, kept
@@ -104,11 +104,13 @@ def evaluate_run(run: str, protocol: str = "goal", episodes: Optional[int] = Non
     tagged += results.budget_tags(episodes, cases(protocol, sections["env"], None, steps)[0].episodes,
                                   steps, default_steps)
     stem = results.eval_stem(out, protocol, fp.mode, checkpoint, agent_seed, tagged)
+    stuck_ends = sections["train"].eval_stuck_ends
     old = results.read(stem) if skip_existing and write else None
-    if old is not None and (old.get("seed"), old.get("steps")) == (seed, steps):
+    # a file from before train.eval_stuck_ends was measured with the stuck rule
+    if old is not None and (old.get("seed"), old.get("steps"), old.get("stuck_ends", True)) == (seed, steps, stuck_ends):
         return {**old, "skipped": True, "paths": [stem + ".json", stem + ".md"]}
     t0 = time.perf_counter()
-    res = evaluate(act, protocol, sections["env"], fp, episodes, seed, steps)
+    res = evaluate(act, protocol, sections["env"], fp, episodes, seed, steps, stuck_ends)
     res["wall_s"] = round(time.perf_counter() - t0, 2)
     res["agent"] = run
     res["checkpoint"] = checkpoint
@@ -117,7 +119,7 @@ def evaluate_run(run: str, protocol: str = "goal", episodes: Optional[int] = Non
     if write:
         os.makedirs(os.path.dirname(stem), exist_ok=True)
         gifs = render_episodes(os.path.dirname(stem), act, protocol, sections["env"], fp, render, seed, steps, episodes,
-                               stem=os.path.basename(stem)) if render else []
+                               stem=os.path.basename(stem), stuck_ends=stuck_ends) if render else []
         res["paths"] = results.write(stem, res) + gifs
     return res
 

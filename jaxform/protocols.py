@@ -30,10 +30,15 @@ class Case:
     path_tests: bool = False  # episode i runs path i // 15 from start configuration i % 15
 
 
-def cases(protocol: str, base: env.EnvParams, episodes: Optional[int] = None, steps: int = 500) -> list:
-    """The cases of a protocol, built from the run's env params (robot count, reward, geometry)."""
+def cases(protocol: str, base: env.EnvParams, episodes: Optional[int] = None, steps: int = 500,
+          stuck_ends: bool = False) -> list:
+    """The cases of a protocol, built from the run's env params (robot count, reward, geometry).
+    stuck_ends: whether a stuck robot ends a single-goal test as it ends a training episode
+    (`train.eval_stuck_ends`). The paper's tests end on the goal, a collision or the step limit
+    (../shared/spec.md, test episode), and its robots "moved sequentially" in face-to-face: a robot
+    waiting its turn for 3 s is stuck by the training rule. The S-path never ends on it."""
     single = base.replace(mode="single", max_steps=steps, start="random", n_static_min=0, n_static_max=0,
-                          n_dynamic_min=0, n_dynamic_max=0, static_kinds=("cylinder",))
+                          n_dynamic_min=0, n_dynamic_max=0, static_kinds=("cylinder",), stuck_ends=stuck_ends)
     cylinders = single.replace(n_static_min=3, n_static_max=3)  # stage 2's training scenario
     if protocol == "goal":
         return [Case("no obstacles", single, episodes or 1000, steps)]

@@ -24,7 +24,8 @@ def show(run_dir: str, seed: int = 0) -> list[str]:
         act, sections, _ = policy_and_sections(PRETRAINED, checkpoint=CHECKPOINT)
         fp = sections["filter"].replace(mode="certified")
         paths += render_episodes(os.path.join(run_dir, "showcase"), act, "goal", sections["env"], fp, 1, seed,
-                                 sections["train"].eval_steps, 1, stem="pretrained_goal")
+                                 sections["train"].eval_steps, 1, stem="pretrained_goal",
+                                 stuck_ends=sections["train"].eval_stuck_ends)
     return paths
 
 

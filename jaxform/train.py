@@ -298,7 +298,7 @@ def end_of_training_check(ts: TrainState, sections, run_dir: str) -> dict | None
         return None
     act = actor_fn(actor, sections)
     t0 = time.perf_counter()
-    res = episodes.evaluate(act, "goal", sections["env"], fp, tc.eval_episodes, 0, tc.eval_steps)
+    res = episodes.evaluate(act, "goal", sections["env"], fp, tc.eval_episodes, 0, tc.eval_steps, tc.eval_stuck_ends)
     res.update(wall_s=round(time.perf_counter() - t0, 2), agent=run_dir, checkpoint=None, agent_seed=0,
                overlays=[], overrides=[])
     default_n = protocols.cases("goal", sections["env"])[0].episodes

@@ -24,6 +24,9 @@ class TrainConfig:
     init_from: str = struct.field(pytree_node=False, default="")  # a run whose agents this one starts from
     eval_episodes: int = struct.field(pytree_node=False, default=200)  # single-goal trials at the end
     eval_steps: int = struct.field(pytree_node=False, default=500)
+    # a stuck robot also ends a single-goal test (training episodes: env.stuck_ends); off, as the paper's
+    # tests (jaxform/protocols.py)
+    eval_stuck_ends: bool = struct.field(pytree_node=False, default=False)
     keep_checkpoints: int = struct.field(pytree_node=False, default=2)  # full states kept (0: all)
     # devices on the (seed, env) mesh: "auto" (all of them, seeds split as far as they divide) or "SxE"
     mesh: str = struct.field(pytree_node=False, default="auto")

@@ -55,8 +55,8 @@ def run(case, act, fp=OFF, key=0):
     return rec, episodes.summarise(case, rec)
 
 
-def single(episodes=8, steps=300, **kw):
-    c = protocols.cases("goal", P, episodes, steps)[0]
+def single(episodes=8, steps=300, stuck_ends=True, **kw):
+    c = protocols.cases("goal", P, episodes, steps, stuck_ends)[0]
     return protocols.Case(c.label, c.params.replace(**kw), episodes, steps)
 
 
@@ -70,10 +70,16 @@ def test_a_policy_that_drives_into_the_wall_collides_every_time():
 
 
 def test_a_policy_that_stalls_times_out_stuck_after_stuck_steps():
+    """With the training's stuck rule (train.eval_stuck_ends) the test ends after stuck_steps; by default,
+    as the paper's tests, only at the step limit, still reported stuck."""
     rec, row = run(single(), stop(P))
     assert row["timeout"] == 1.0 and row["stuck"] == 1.0 and row["collision"] == 0.0
     np.testing.assert_array_equal(np.asarray(rec["length"]), P.stuck_steps)
     assert np.isnan(row["time_s"])
+    rec, row = run(single(stuck_ends=False, steps=120), stop(P))
+    assert row["timeout"] == 1.0 and row["stuck"] == 1.0 and row["collision"] == 0.0
+    np.testing.assert_array_equal(np.asarray(rec["length"]), 120)
+    assert not protocols.cases("configs", P)[0].params.stuck_ends and not protocols.cases("spath", P)[0].params.stuck_ends
 
 
 def test_a_policy_that_reaches_the_target_succeeds_and_its_times_are_episode_lengths():

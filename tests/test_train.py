@@ -50,6 +50,16 @@ def test_policy_load_and_goal_evaluation(runs):
     # the CLI finds it as its own finished evaluation (same file, seed and steps) and does not rerun it
     again = evaluate.evaluate_run(run, "goal", 4, steps=20, skip_existing=True)
     assert again["skipped"] and again["rows"] == json.load(open(res["paths"][0]))["rows"]
+    # single-goal tests end on the goal, a collision or the step limit (the paper's); the training's stuck
+    # rule is train.eval_stuck_ends, named in the files
+    assert json.load(open(res["paths"][0]))["stuck_ends"] is False
+    with open(res["paths"][0]) as f:  # a file from before the key, measured with the stuck rule, is not this one
+        old = {k: v for k, v in json.load(f).items() if k != "stuck_ends"}
+    with open(res["paths"][0], "w") as f:
+        json.dump(old, f)
+    assert "skipped" not in evaluate.evaluate_run(run, "goal", 4, steps=20, skip_existing=True)
+    strict = evaluate.evaluate_run(run, "goal", 4, steps=5, overrides=["train.eval_stuck_ends=true"])
+    assert strict["stuck_ends"] is True and "train.eval_stuck_ends=true" in os.path.basename(strict["paths"][0])
     # --set applies on top of the run's config (it used to be ignored for run directories), and names its file.
     _, sections, _ = evaluate.policy_and_sections(run, overrides=["filter.iterations=3", "env.n_robots=5"])
     assert sections["filter"].iterations == 3 and sections["env"].n_robots == 5
