@@ -232,7 +232,8 @@ def figures(root: str, fig_dir: str) -> list:
         runs = [os.path.join(root, f"{a}_{stage}") for a in ("ours", "ours_nofilter")]
         runs = [r for r in runs if glob.glob(os.path.join(r, "metrics_seed*.csv"))]
         if not runs:
-            lines.append(f"- training curves, {stage}: _{NOT_RUN}_")
+            trained = os.path.isdir(os.path.join(root, f"ours_{stage}"))  # a copy without metrics (pretrained/)
+            lines.append(f"- training curves, {stage}: _{'no training log' if trained else NOT_RUN}_")
             continue
         out = plot.plot(runs, os.path.join(fig_dir, f"repro_curves_{stage}.png"))
         lines.append(f"- training curves, {stage} (" + ", ".join(os.path.basename(r) for r in runs) +

@@ -79,6 +79,10 @@ def test_report_on_a_fake_run_directory(tmp_path):
     assert (tmp_path / "docs" / "figures" / "repro_curves_stage1.png").exists()
     assert "The stage1 curves in numbers" in text  # its one log row: 1 collision in 1 episode
     assert "| ours_stage1 | 0.00 | 1.00 ± 0.00 | 1.00 ± 0.00 | 100.0 |" in text
+    assert "training curves, stage2: _not run_" in text
+    (root / "ours_stage2").mkdir()  # a trained copy without its metrics (pretrained/)
+    text4 = open(report.report(str(root), str(tmp_path / "docs4" / "reproduction.md"))).read()
+    assert "training curves, stage2: _no training log_" in text4
     assert report.main(["--root", str(tmp_path / "missing")]) == 2
 
 
