@@ -157,8 +157,9 @@ def load_actor(run_dir: str, seed: int = 0, checkpoint: int | None = None):
 
 
 def slim(run_dir: str, out_dir: str, iteration: int | None = None) -> str:
-    """A copy of a run without its replay buffer or environments: config.yaml, one checkpoint's learner
-    alone (saved under the same keys; the latest, or `iteration`'s) and its actors. `train.init_from` and
+    """A copy of a run without its replay buffer or environments: config.yaml, its metrics (the report's
+    training time and curves), one checkpoint's learner alone (saved under the same keys; the latest, or
+    `iteration`'s) and its actors. `train.init_from` and
     `evaluate` read it as they read the run (a few MB at 3 seeds, against GBs, so a trained stage can be
     committed); it cannot be resumed. Returns out_dir."""
     import orbax.checkpoint as ocp
@@ -170,6 +171,9 @@ def slim(run_dir: str, out_dir: str, iteration: int | None = None) -> str:
     learner = restore_learner(path, sections)
     os.makedirs(out_dir, exist_ok=True)
     shutil.copy(os.path.join(run_dir, "config.yaml"), os.path.join(out_dir, "config.yaml"))
+    for name in sorted(os.listdir(run_dir)):
+        if name.startswith("metrics_seed") and name.endswith(".csv"):
+            shutil.copy(os.path.join(run_dir, name), os.path.join(out_dir, name))
     it = os.path.basename(path)
     if os.path.isdir(os.path.join(policy_dir(run_dir), it)):
         shutil.copytree(os.path.join(policy_dir(run_dir), it), os.path.join(policy_dir(out_dir), it), dirs_exist_ok=True)

@@ -192,6 +192,7 @@ def test_a_slim_copy_starts_stage_two_and_evaluates_like_its_run(runs, tmp_path)
 
     root = runs[0]
     small = checkpoint.slim(str(root / "a"), str(tmp_path / "slim"))
+    assert (tmp_path / "slim" / "metrics_seed0.csv").read_text() == (root / "a" / "metrics_seed0.csv").read_text()
     full_bytes = sum(f.stat().st_size for f in (root / "a" / "checkpoints").rglob("*") if f.is_file())
     slim_bytes = sum(f.stat().st_size for f in (tmp_path / "slim" / "checkpoints").rglob("*") if f.is_file())
     assert slim_bytes < full_bytes
