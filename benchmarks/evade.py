@@ -48,11 +48,11 @@ def main():
         it = max(int(d) for d in os.listdir(checkpoint.policy_dir(args.run)) if d.isdigit())
     sections = checkpoint.load_sections(args.run)
     p, base = sections["env"], sections["filter"].replace(mode="certified")
-    # the stuck rule on (protocols.cases): evade.json's trials end on it, and its `stuck` column counts them
-    more = cases("more_obstacles", p, args.episodes, 500, stuck_ends=True)
+    stuck_ends = sections["train"].eval_stuck_ends  # tests end as the paper's (protocols.cases)
+    more = cases("more_obstacles", p, args.episodes, 500, stuck_ends)
     picks = [(i, c, c.label) for i, c in enumerate(more) if "dynamic" in c.label] if "dynamic" in args.cases else []
     if "static" in args.cases:
-        picks.append((0, cases("goal_obstacles", p, args.episodes, 500, stuck_ends=True)[0], "static cylinders"))
+        picks.append((0, cases("goal_obstacles", p, args.episodes, 500, stuck_ends)[0], "static cylinders"))
     if "fast" in args.cases:
         fast = more[-1].params.replace(dynamic_speed_max=1.2)
         picks.append((len(more) - 1, more[-1].__class__(more[-1].label, fast, args.episodes, 500), "4 dynamic at 1.2 m/s"))

@@ -9,7 +9,7 @@ env:
   max_steps: 500
   reward_scale: 0.05
   w_progress: 1000.0
-  w_formation_progress: 2000.0  # potential-based shaping of the formation term; 0 in the paper (1000 / 3000: docs/reproduction.md)
+  w_formation_progress: 2000.0  # potential-based shaping of the formation term; 0 in the paper (1000 / 3000: docs/notes.md)
   n_static_min: 3
   n_static_max: 3
   observe_stuck: true  # the stuck rule's count as the last observation column; not in the paper

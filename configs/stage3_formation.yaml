@@ -2,14 +2,14 @@
 # raised, at SAC's final entropy target. Raised from the start of stage 2 the robots learn to wait for one
 # another and stop; raised once they reach the goals it tightens the formation and keeps most of the
 # success (docs/reproduction.md, "Departures"). A fresh replay buffer: stage 2's rewards used another weight.
-# 3 seeds vmapped (--set train.seeds=3): ~10 min on a 2-core Intel Xeon.
+# 3 seeds vmapped (--set train.seeds=3): ~10 min on a 2-core Intel Xeon, 14 min on an AMD EPYC beside another.
 env:
   n_robots: 3
   mode: train
   max_steps: 500
   reward_scale: 0.05
   w_progress: 1000.0
-  w_formation_progress: 3000.0  # stage 2: 2000 (2000 / 4000: docs/reproduction.md)
+  w_formation_progress: 4000.0  # stage 2: 2000 (2000 / 3000: docs/reproduction.md)
   n_static_min: 3
   n_static_max: 3
   observe_stuck: true

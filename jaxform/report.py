@@ -100,12 +100,15 @@ def budget(root: str, agent: str) -> str:
     """'iterations of each stage, training wall-clock' of an agent, '-' for DMPC (no training)."""
     if agent == "dmpc":
         return "-"
-    runs = [training_summary(os.path.join(root, f"{agent}_{stage}")) for stage in records.STAGES]
-    runs = [r for r in runs if r]
-    if not runs:  # a copy without its metrics (pretrained/, checkpoint.slim) was trained, but not here
+    dirs = [os.path.join(root, f"{agent}_{stage}") for stage in records.STAGES]
+    runs = [training_summary(d) if os.path.isdir(d) else False for d in dirs]  # None: a stage without its log
+    runs = [r for r in runs if r is not False]
+    if not any(runs):  # a copy without its metrics (pretrained/, checkpoint.slim) was trained, but not here
         return "no training log" if agent_dir(root, agent) else NOT_RUN
-    its = " + ".join(f"{r['iteration'] / 1000:g}k" if r["iteration"] >= 1000 else str(r["iteration"]) for r in runs)
-    return f"{its} it, {sum(r['wall_s'] for r in runs) / 60:.0f} min"
+    its = " + ".join("?" if r is None else f"{r['iteration'] / 1000:g}k" if r["iteration"] >= 1000 else str(r["iteration"])
+                     for r in runs)
+    wall = f"{sum(r['wall_s'] for r in runs if r) / 60:.0f} min"
+    return f"{its} it, {wall}" + (" + ?" if None in runs else "")  # ?: a stage without its log
 
 
 def sims_table(root: str) -> list:
@@ -157,7 +160,7 @@ def rows_table(evals: list, paper: Optional[dict] = None, key=lambda r: r["case"
     if not evals:
         return [f"_{NOT_RUN}_"]
     n = len(evals)
-    names = ", ".join(f"`{os.path.basename(e['path'])}`" for e in evals)
+    names = f"`{os.path.basename(evals[0]['path'])}`" + (" and its `_seedS` files" if n > 1 else "")
     lines = [f"Filter at execution: `{evals[0]['filter']}`; " + (f"{n} seeds, mean ± sd over seeds; " if n > 1 else "")
              + f"{names}.", ""]
     head = ["case", "success", "collision", "at rest", "timeout", "time (s)", "formation error (m)",

@@ -246,6 +246,8 @@ def test_final_run_is_the_last_stage_and_training_time_sums_every_stage(tmp_path
     assert report.budget(str(tmp_path), "masac") == "no training log"
     assert records.train_wall_s(str(tmp_path), "masac") is None
     assert report.budget(str(tmp_path), "maddpg") == "not run"
+    (tmp_path / "ours_stage1" / "metrics_seed0.csv").unlink()  # stage 1 from a copy without its log
+    assert report.budget(str(tmp_path), "ours") == "? + 30k + 6k it, 1 min + ?"
 
 
 def test_spath_formation_error_by_start_configuration_by_hand():

@@ -55,7 +55,7 @@ env:
   formation_tol: 0.05
   w_centroid: 3.5
   w_progress: 1000.0
-  w_formation_progress: 3000.0
+  w_formation_progress: 4000.0
   w_filter: 5.0
   w_obstacle: 1.0
   obstacle_safe: 0.5
@@ -122,9 +122,10 @@ agent:
   batch_size: 128
   init_alpha: 0.2
   target_entropy: -10.0
-  target_entropy_end: -10.0
+  target_entropy_end: -2.0
   target_entropy_iterations: 0
   explore_std: 0.1
+  preact_reg: 0.001
 train:
   seeds: 3
   envs: 64
@@ -135,9 +136,10 @@ train:
   buffer_size: 1000000
   seed: 0
   out: /work/exp/runs
-  name: ft_fp3000
-  init_from: /work/exp/runs/recipe_s2
-  eval_episodes: 200
+  name: stage3_w4000
+  init_from: /work/exp/runs/stage2_epyc
+  eval_episodes: 300
   eval_steps: 500
+  eval_stuck_ends: false
   keep_checkpoints: 2
   mesh: auto
