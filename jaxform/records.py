@@ -105,10 +105,11 @@ def rows_by_case(evals: list) -> list:
 
 
 def train_wall_s(root: str, agent: str):
-    """Seconds of training over the agent's stages (None for controllers and agents not trained)."""
-    walls = [t["wall_s"] for stage in STAGES
-             if (t := training_summary(os.path.join(root, f"{agent}_{stage}")))]
-    return float(sum(walls)) if walls else None
+    """Seconds of training over the agent's stages (None for controllers, agents not trained, and agents
+    with a stage whose log is missing, such as a pretrained copy: a partial sum would understate it)."""
+    dirs = [d for stage in STAGES if os.path.isdir(d := os.path.join(root, f"{agent}_{stage}"))]
+    walls = [training_summary(d) for d in dirs]
+    return float(sum(t["wall_s"] for t in walls)) if walls and all(walls) else None
 
 
 def agent_records(root: str, agent: str) -> list:

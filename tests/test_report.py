@@ -248,6 +248,7 @@ def test_final_run_is_the_last_stage_and_training_time_sums_every_stage(tmp_path
     assert report.budget(str(tmp_path), "maddpg") == "not run"
     (tmp_path / "ours_stage1" / "metrics_seed0.csv").unlink()  # stage 1 from a copy without its log
     assert report.budget(str(tmp_path), "ours") == "? + 30k + 6k it, 1 min + ?"
+    assert records.train_wall_s(str(tmp_path), "ours") is None  # not the 70 s of the stages with a log
 
 
 def test_spath_formation_error_by_start_configuration_by_hand():
