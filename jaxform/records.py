@@ -104,11 +104,16 @@ def rows_by_case(evals: list) -> list:
     return out
 
 
+def stage_summaries(root: str, agent: str) -> list:
+    """training_summary of each of the agent's stages under root, in order; None for a stage whose
+    directory holds no log (a pretrained copy)."""
+    return [training_summary(d) for stage in STAGES if os.path.isdir(d := os.path.join(root, f"{agent}_{stage}"))]
+
+
 def train_wall_s(root: str, agent: str):
     """Seconds of training over the agent's stages (None for controllers, agents not trained, and agents
     with a stage whose log is missing, such as a pretrained copy: a partial sum would understate it)."""
-    dirs = [d for stage in STAGES if os.path.isdir(d := os.path.join(root, f"{agent}_{stage}"))]
-    walls = [training_summary(d) for d in dirs]
+    walls = stage_summaries(root, agent)
     return float(sum(t["wall_s"] for t in walls)) if walls and all(walls) else None
 
 

@@ -100,9 +100,7 @@ def budget(root: str, agent: str) -> str:
     """'iterations of each stage, training wall-clock' of an agent, '-' for DMPC (no training)."""
     if agent == "dmpc":
         return "-"
-    dirs = [os.path.join(root, f"{agent}_{stage}") for stage in records.STAGES]
-    runs = [training_summary(d) if os.path.isdir(d) else False for d in dirs]  # None: a stage without its log
-    runs = [r for r in runs if r is not False]
+    runs = records.stage_summaries(root, agent)  # None: a stage without its log
     if not any(runs):  # a copy without its metrics (pretrained/, checkpoint.slim) was trained, but not here
         return "no training log" if agent_dir(root, agent) else NOT_RUN
     its = " + ".join("?" if r is None else f"{r['iteration'] / 1000:g}k" if r["iteration"] >= 1000 else str(r["iteration"])
