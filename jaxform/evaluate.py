@@ -103,6 +103,7 @@ def evaluate_run(run: str, protocol: str = "goal", episodes: Optional[int] = Non
     tagged = [] if run in CONTROLLERS else cfg_mod.eval_tags(overlays, given)
     tagged += results.budget_tags(episodes, cases(protocol, sections["env"], None, steps)[0].episodes,
                                   steps, default_steps)
+    tagged += results.trials_tag(seed)  # other trials never replace seed 0's, the ones the tables read
     stem = results.eval_stem(out, protocol, fp.mode, checkpoint, agent_seed, tagged)
     stuck_ends = sections["train"].eval_stuck_ends
     old = results.read(stem) if skip_existing and write else None

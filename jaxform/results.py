@@ -1,8 +1,9 @@
 """Evaluation results on disk: RUN/eval/<stem>.json (written last: it marks a finished evaluation) and
 <stem>.md. `jaxform.evaluate` and the end-of-training check write them; `jaxform.report` reads them.
 
-The stem names what was evaluated: <protocol>_<filter>[_it<checkpoint>][_seed<S>][_<overlay>...][_<override>...],
-so that results under one filter, checkpoint, seed or override do not replace another's.
+The stem names what was evaluated: <protocol>_<filter>[_it<checkpoint>][_seed<S>][_<overlay>...][_<override>...]
+[_episodesN][_stepsS][_evalseedS], so that results under one filter, checkpoint, trained seed, override, count,
+step limit or trial seed do not replace another's.
 """
 
 from __future__ import annotations
@@ -34,6 +35,12 @@ def budget_tags(episodes, default_episodes: int, steps: int, default_steps: int)
     2-episode check never replaces a 1,000-episode result."""
     return ([f"episodes{episodes}"] if episodes is not None and episodes != default_episodes else []) + \
         ([f"steps{steps}"] if steps != default_steps else [])
+
+
+def trials_tag(seed: int) -> list:
+    """`evalseedS` for an evaluation whose episodes were drawn with `--seed` S > 0: its trials are others
+    than seed 0's, so its file must not replace theirs."""
+    return [f"evalseed{seed}"] if seed else []
 
 
 def eval_stem(run_dir: str, protocol: str, filter_mode: str, checkpoint: Optional[int] = None, agent_seed: int = 0,

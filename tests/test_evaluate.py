@@ -214,6 +214,9 @@ def test_cli_writes_json_and_markdown(tmp_path, capsys):
     assert evaluate.main(args + ["--steps", "11"]) == 0  # other steps: evaluated again, into their own file
     other = json.loads(path.with_name("goal_obstacles_off_episodes3_steps11.json").read_text())
     assert other["steps"] == 11 and json.loads(path.read_text())["wall_s"] == 123.0
+    assert evaluate.main(args + ["--steps", "10", "--seed", "1"]) == 0  # other trials: their own file too
+    drawn = json.loads(path.with_name("goal_obstacles_off_episodes3_steps10_evalseed1.json").read_text())
+    assert drawn["seed"] == 1 and json.loads(path.read_text())["wall_s"] == 123.0
     capsys.readouterr()
     for bad, msg in [(["--episodes", "0"], "--episodes: must be at least 1, got 0"),
                      (["--steps", "0"], "--steps: must be at least 1, got 0"),
