@@ -151,11 +151,12 @@ def agents(root: str) -> list:
     return [a for a in names + ["dmpc"] if agent_dir(root, a)]
 
 
-def write(root: str, path: str) -> str:
+def write(root: str, path: str, meta: Optional[dict] = None) -> str:
+    """Every agent's records under ROOT to `path`, with `meta` (the command, date and machine) beside them."""
     recs = [r for a in agents(root) for r in agent_records(root, a)]
     # JSON has no NaN: a cell with no value is null
     clean = [{k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in r.items()} for r in recs]
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     with open(path, "w") as f:
-        json.dump({"root": root, "records": clean}, f, indent=2)
+        json.dump({**(meta or {}), "root": root, "records": clean}, f, indent=2)
     return path

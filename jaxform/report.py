@@ -17,6 +17,7 @@ import os
 import platform
 import shutil
 import sys
+import time
 from typing import Optional
 
 import numpy as np
@@ -340,8 +341,10 @@ def main(argv=None) -> int:
     if not os.path.isdir(args.root):
         print(f"error: --root: no directory {args.root}", file=sys.stderr)
         return 2
+    meta = {"command": " ".join(["python -m jaxform.report"] + list(sys.argv[1:] if argv is None else argv)),
+            "date": time.strftime("%Y-%m-%d %H:%M:%S"), "machine": machine()}
     print(f"results: {os.path.abspath(report(args.root, args.out))}, "
-          f"{os.path.abspath(records.write(args.root, args.json))}")
+          f"{os.path.abspath(records.write(args.root, args.json, meta))}")
     return 0
 
 

@@ -196,7 +196,9 @@ def test_reproduction_json_records_by_hand(tmp_path):
     assert spath["success"] == pytest.approx(0.9) and spath["success_sd"] == 0.0 and spath["time_s"] is None
     out = tmp_path / "page.md"
     assert report.main(["--root", str(root), "--out", str(out), "--json", str(tmp_path / "r2.json")]) == 0
-    assert json.load(open(tmp_path / "r2.json"))["records"] == recs
+    doc = json.load(open(tmp_path / "r2.json"))
+    assert doc["records"] == recs and doc["command"].startswith("python -m jaxform.report --root ")
+    assert "jax " in doc["machine"] and doc["date"][:2] == "20"  # the machine and jax version beside the figures
 
 
 def test_rows_by_case_refuses_seeds_with_other_cases():
