@@ -5,8 +5,8 @@ sd over seeds, written with the machine and the command to benchmarks/results/NA
     python -m jaxform.seeds sims RUN [RUN ...] [--filter F] [--agent-seeds 0,1,2]   table sims cells per seed
     python -m jaxform.seeds cases RUN [RUN ...] --protocol P[,P...] [--filter F] [--agent-seeds 0,1,2]   per case
     python -m jaxform.seeds rate RUN [RUN ...]                        iterations/s after the first segment
-    (each with [--name NAME] [--set SECTION.KEY=VALUE ...]; sims and cases read the evaluations run with
-    those overrides, `python -m jaxform.evaluate RUN --agent-seed S --set ...`)
+    (each with [--name NAME] [--set SECTION.KEY=VALUE ...] [--eval-seed S]; sims and cases read the
+    evaluations run with those overrides and trials, `python -m jaxform.evaluate RUN --agent-seed S --set ... --seed S`)
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from .checkpoint import load_sections
 from .config import ArgumentParser, eval_tags
 from .env import EnvParams
 from .protocols import PROTOCOLS
+from . import results
 from .records import read_eval, rows_by_case, training_summary
 from .report import cpu_name, sims_cells
 
@@ -209,6 +210,8 @@ def main(argv=None) -> str:
                     help="sims, cases: the trained seeds to read, or all: every seed each run trained")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="sims, cases: read the evaluations run with these --set overrides")
+    ap.add_argument("--eval-seed", type=int, default=0, metavar="S",
+                    help="sims, cases: read the evaluations whose trials `jaxform.evaluate --seed S` drew (default 0)")
     args = ap.parse_args(argv)
     # sims also reads a controller's evaluations (ROOT/dmpc: evaluated, not trained)
     missing = [r for r in args.runs if not os.path.exists(os.path.join(r, "config.yaml"))
@@ -229,7 +232,8 @@ def main(argv=None) -> str:
             print(f"{r['run']}: {r['iterations_per_s']:.2f} it/s ({r['seeds']} seeds x {r['envs']} envs: "
                   f"{r['env_steps_per_s']:,.0f} env-steps/s) over iterations {r['iterations'][0]}-{r['iterations'][1]}")
         return write_results(name, records)
-    seeds, tags = parse_seeds(args.agent_seeds), eval_tags((), args.set)  # as jaxform.evaluate names its files
+    seeds = parse_seeds(args.agent_seeds)
+    tags = eval_tags((), args.set) + results.trials_tag(args.eval_seed)  # as jaxform.evaluate names its files
     if args.what == "cases":
         protocols = [x for x in (args.protocol or "").split(",") if x]
         if not protocols:

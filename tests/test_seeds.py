@@ -58,6 +58,11 @@ def test_seeds_sims_on_a_fake_run_directory(tmp_path, capsys):
                                      "--set", "filter.solver=exact"])))
     assert doc["records"][0]["rows"]["goal"]["success"] == 0.9 and doc["records"][0]["overrides"] == ["filter.solver=exact"]
     assert doc["records"][0]["rows"]["goal_obstacles"] is None
+    # --eval-seed reads the evaluation of other trials (`jaxform.evaluate --seed 1`: _evalseed1), not seed 0's.
+    (run / "eval" / "goal_paper_seed1_evalseed1.json").write_text(json.dumps({"rows": [dict(row, success=0.8)]}))
+    doc = json.load(open(seeds.main(["sims", str(run), "--name", str(tmp_path / "es"), "--agent-seeds", "1",
+                                     "--eval-seed", "1"])))
+    assert doc["records"][0]["rows"]["goal"]["success"] == 0.8
 
 
 def test_seeds_cases_by_hand(tmp_path, capsys):
