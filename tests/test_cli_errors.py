@@ -83,7 +83,7 @@ def test_ctrl_c_says_where_to_resume_and_resume_goes_on(tmp_path):
 def test_every_shipped_config_passes_the_checks_and_stage_3_continues_stage_2():
     """Each configs/*.yaml loads through the checks the CLIs run (a config the recipe names cannot fail at
     its start); stage 3 starts from stage 2's agents at its final entropy target with the formation's
-    weight raised, every other reward term the same."""
+    weight raised, every other reward term the same, at a lower learning rate."""
     import glob
 
     from jaxform import config as cfg_mod
@@ -96,3 +96,4 @@ def test_every_shipped_config_passes_the_checks_and_stage_3_continues_stage_2():
     assert three["env"].replace(w_formation_progress=0.0) == two["env"].replace(w_formation_progress=0.0)
     assert three["agent"].target_entropy == two["agent"].target_entropy_end
     assert three["agent"].target_entropy_iterations == 0 and three["train"].init_from.endswith("paper_stage2")
+    assert three["agent"].lr < two["agent"].lr  # a fine-tuning: at stage 2's rate a seed drifts (docs/reproduction.md)

@@ -55,7 +55,7 @@ env:
   formation_tol: 0.05
   w_centroid: 3.5
   w_progress: 1000.0
-  w_formation_progress: 4000.0
+  w_formation_progress: 4500.0
   w_filter: 5.0
   w_obstacle: 1.0
   obstacle_safe: 0.5
@@ -116,7 +116,7 @@ agent:
   critic_mlp:
   - 256
   - 256
-  lr: 0.0003
+  lr: 0.0001
   gamma: 0.99
   tau: 0.005
   batch_size: 128
@@ -129,14 +129,14 @@ agent:
 train:
   seeds: 3
   envs: 64
-  iterations: 6000
+  iterations: 12000
   segment: 3000
   updates_per_iteration: 1
   warmup: 1000
   buffer_size: 1000000
   seed: 0
   out: /work/exp/runs
-  name: stage3_w4000
+  name: s3_lr1e4_fp4500
   init_from: /work/exp/runs/stage2_epyc
   eval_episodes: 300
   eval_steps: 500
