@@ -11,7 +11,12 @@ import os
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PRETRAINED = os.path.join(REPO, "pretrained", "recipe")  # the recipe's three stages, seed 0 shown
-CHECKPOINT = 6000
+
+
+def pretrained_iteration() -> int:
+    """The iteration of the committed agent's actors (pretrained/recipe/policies/<iteration>): read from
+    the directory, so that committing another agent needs no code change."""
+    return max(int(d) for d in os.listdir(os.path.join(PRETRAINED, "policies")) if d.isdigit())
 
 
 def show(run_dir: str, seed: int = 0) -> list[str]:
@@ -21,7 +26,7 @@ def show(run_dir: str, seed: int = 0) -> list[str]:
 
     paths = [plot.plot([run_dir], os.path.join(run_dir, "curves.png"))]
     if os.path.isdir(PRETRAINED):
-        act, sections, _ = policy_and_sections(PRETRAINED, checkpoint=CHECKPOINT)
+        act, sections, _ = policy_and_sections(PRETRAINED, checkpoint=pretrained_iteration())
         fp = sections["filter"].replace(mode="certified")
         paths += render_episodes(os.path.join(run_dir, "showcase"), act, "goal", sections["env"], fp, 1, seed,
                                  sections["train"].eval_steps, 1, stem="pretrained_goal",
