@@ -14,9 +14,6 @@ from __future__ import annotations
 import csv
 import json
 import os
-import platform
-import sys
-import time
 
 import numpy as np
 import yaml
@@ -25,9 +22,9 @@ from .checkpoint import load_sections
 from .config import ArgumentParser, eval_tags
 from .env import EnvParams
 from .protocols import PROTOCOLS
-from . import results
+from . import provenance, results
 from .records import read_eval, rows_by_case, training_summary
-from .report import cpu_name, sims_cells
+from .report import sims_cells
 
 KEYS = ("success", "collision", "timeout")
 # The repository's results folder, found from the package (an editable install), as train finds configs/.
@@ -36,21 +33,10 @@ RESULTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 
 def write_results(name: str, records: list, extra: dict | None = None) -> str:
     """RESULTS/NAME.json (NAME may be a path) with the command, date and machine."""
-    import jax
-
     path = os.path.join(RESULTS, f"{name}.json")
     os.makedirs(os.path.dirname(path), exist_ok=True)
-    pkg = os.path.dirname(os.path.abspath(__file__))
-    argv0 = os.path.abspath(sys.argv[0])  # `python -m jaxform.X` leaves X's path here: name it as run
-    prog = ["-m", "jaxform." + os.path.splitext(os.path.relpath(argv0, pkg))[0].replace(os.sep, ".")] \
-        if argv0.startswith(pkg + os.sep) else [sys.argv[0]]
-    doc = {"command": " ".join(["python"] + prog + sys.argv[1:]), "date": time.strftime("%Y-%m-%d %H:%M:%S"),
-           "machine": {"cpu": cpu_name(), "cores": os.cpu_count(), "platform": platform.platform(),
-                       "python": platform.python_version(), "jax": jax.__version__,
-                       "backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()]},
-           "records": records, **(extra or {})}
     with open(path, "w") as f:
-        json.dump(doc, f, indent=2)
+        json.dump({**provenance.header(), "records": records, **(extra or {})}, f, indent=2)
     print(f"wrote {path}")
     return path
 

@@ -2,11 +2,13 @@
 
 import json
 import os
+import sys
 
+import jax
 import numpy as np
 import pytest
 
-from jaxform import env, episodes, protocols, train
+from jaxform import env, episodes, protocols, provenance, train
 from tiny import four_scored_episodes
 
 CONFIGS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "configs")
@@ -198,7 +200,28 @@ def test_reproduction_json_records_by_hand(tmp_path):
     assert report.main(["--root", str(root), "--out", str(out), "--json", str(tmp_path / "r2.json")]) == 0
     doc = json.load(open(tmp_path / "r2.json"))
     assert doc["records"] == recs and doc["command"].startswith("python -m jaxform.report --root ")
-    assert "jax " in doc["machine"] and doc["date"][:2] == "20"  # the machine and jax version beside the figures
+    # the machine and jax version beside the figures, as every benchmarks/results file has them
+    assert doc["machine"]["jax"] == jax.__version__ and doc["machine"]["cores"] == os.cpu_count()
+    assert doc["date"][:2] == "20" and page_machine_line(out) == provenance.machine_line(doc["machine"])
+
+
+def page_machine_line(page) -> str:
+    """The machine the page names in its first paragraph: `on MACHINE. Every cell`."""
+    text = open(page).read()
+    return text[text.index("` on ") + 5:text.index(". Every cell")]
+
+
+def test_command_names_the_module_or_script(monkeypatch):
+    """A result file's command is what a user types: `python -m jaxform.X ARGS` for a module of the
+    package, `python SCRIPT ARGS` for a script, the arguments main() was given where given."""
+    import jaxform
+
+    pkg = os.path.dirname(jaxform.__file__)
+    monkeypatch.setattr(sys, "argv", [os.path.join(pkg, "seeds.py"), "sims", "runs/x"])
+    assert provenance.command() == "python -m jaxform.seeds sims runs/x"
+    monkeypatch.setattr(sys, "argv", ["benchmarks/filter.py", "--batches", "1"])
+    assert provenance.command() == "python benchmarks/filter.py --batches 1"
+    assert provenance.command(["--root", "r"], module="jaxform.report") == "python -m jaxform.report --root r"
 
 
 def test_rows_by_case_refuses_seeds_with_other_cases():
