@@ -239,13 +239,16 @@ def figures(root: str, fig_dir: str) -> list:
         out = plot.plot(runs, os.path.join(fig_dir, f"repro_curves_{stage}.png"))
         lines.append(f"- training curves, {stage} (" + ", ".join(os.path.basename(r) for r in runs) +
                      f"): ![{stage}](figures/{os.path.basename(out)})")
-        lines += ["", f"The {stage} curves in numbers:", "", *curve_table(runs), ""]
+        lines += ["", f"The {stage} curves in numbers:", "", *curve_table(runs, fractions=(1 / 4, 1 / 2, 1.0)), ""]
     d = agent_dir(root, "ours")
     gifs = sorted(glob.glob(os.path.join(d, "eval", "*.gif"))) if d else []
+    shown = []
     for g in gifs:
         dst = os.path.join(fig_dir, "repro_" + os.path.basename(g))
         shutil.copyfile(g, dst)
-        lines.append(f"- ![{os.path.basename(g)}](figures/{os.path.basename(dst)})")
+        shown.append(f"![{os.path.splitext(os.path.basename(g))[0]}](figures/{os.path.basename(dst)})")
+    if shown:
+        lines.append("- GIFs (the last frame names the outcome): " + " ".join(shown))
     if not gifs:
         lines.append(f"- GIFs of the five configurations and an S-path: _{NOT_RUN}_")
     return lines
