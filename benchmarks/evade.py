@@ -45,7 +45,7 @@ def main():
 
     it = args.checkpoint
     if it is None and checkpoint.latest_checkpoint(args.run) is None:  # a run of actors alone (pretrained/)
-        it = max(int(d) for d in os.listdir(checkpoint.policy_dir(args.run)) if d.isdigit())
+        it = checkpoint.saved_policies(args.run)[-1]
     sections = checkpoint.load_sections(args.run)
     p, base = sections["env"], sections["filter"].replace(mode="certified")
     stuck_ends = sections["train"].eval_stuck_ends  # tests end as the paper's (protocols.cases)

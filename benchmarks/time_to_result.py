@@ -41,7 +41,7 @@ def main(argv=None) -> int:
     tc = sections["train"]
     with open(os.path.join(args.run, "metrics_seed0.csv")) as f:
         wall = {int(float(r["iteration"])): float(r["wall_s"]) for r in csv.DictReader(f)}
-    its = sorted(int(x) for x in os.listdir(checkpoint.policy_dir(args.run)) if x.isdigit())[:: args.every]
+    its = checkpoint.saved_policies(args.run)[:: args.every]
     if args.iterations:
         its = [i for i in its if i in set(args.iterations)]
     # Merge with an earlier call on the same run and filter (evaluate more policies later).

@@ -64,6 +64,12 @@ def save(run_dir: str, ts, keep: int = 0):
             shutil.rmtree(os.path.join(d, str(old)))
 
 
+def saved_policies(run_dir: str) -> list:
+    """The iterations at which RUN/policies/ holds the actors, ascending ([] where there are none)."""
+    d = policy_dir(run_dir)
+    return sorted(int(x) for x in os.listdir(d) if x.isdigit()) if os.path.isdir(d) else []
+
+
 def latest_checkpoint(run_dir: str) -> str | None:
     d = checkpoint_dir(run_dir)
     if not os.path.isdir(d):
@@ -139,8 +145,7 @@ def load_actor(run_dir: str, seed: int = 0, checkpoint: int | None = None):
     if checkpoint is None:
         path = latest_checkpoint(run_dir)
         if path is None:
-            saved = sorted(int(d) for d in os.listdir(policy_dir(run_dir)) if d.isdigit()) \
-                if os.path.isdir(policy_dir(run_dir)) else []
+            saved = saved_policies(run_dir)
             hint = f"; its actors are saved at iterations {saved}: choose one with --checkpoint" if saved else ""
             raise FileNotFoundError(f"no checkpoint in {run_dir}{hint}")
         actors = restore_learner(path, sections).actor

@@ -249,7 +249,7 @@ def figures(root: str, fig_dir: str) -> list:
         shown.append(f"![{os.path.splitext(os.path.basename(g))[0]}](figures/{os.path.basename(dst)})")
     if shown:
         lines.append("- GIFs (the last frame names the outcome): " + " ".join(shown))
-    if not gifs:
+    else:
         lines.append(f"- GIFs of the five configurations and an S-path: _{NOT_RUN}_")
     return lines
 

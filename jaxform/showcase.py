@@ -16,7 +16,9 @@ PRETRAINED = os.path.join(REPO, "pretrained", "recipe")  # the recipe's three st
 def pretrained_iteration() -> int:
     """The iteration of the committed agent's actors (pretrained/recipe/policies/<iteration>): read from
     the directory, so that committing another agent needs no code change."""
-    return max(int(d) for d in os.listdir(os.path.join(PRETRAINED, "policies")) if d.isdigit())
+    from .checkpoint import saved_policies
+
+    return saved_policies(PRETRAINED)[-1]
 
 
 def show(run_dir: str, seed: int = 0) -> list[str]:
