@@ -117,6 +117,7 @@ def evaluate_run(run: str, protocol: str = "goal", episodes: Optional[int] = Non
     res["checkpoint"] = checkpoint
     res["agent_seed"] = agent_seed
     res["overlays"], res["overrides"] = laid, given
+    res["filter_settings"] = {k: getattr(fp, k) for k in ("mode", "solver", "horizon", "iterations", "newton", "evade")}
     if write:
         os.makedirs(os.path.dirname(stem), exist_ok=True)
         gifs = render_episodes(os.path.dirname(stem), act, protocol, sections["env"], fp, render, seed, steps, episodes,

@@ -199,6 +199,7 @@ def test_cli_writes_json_and_markdown(tmp_path, capsys):
     stem = tmp_path / "heuristic" / "eval" / "goal_obstacles_off_episodes3_steps10"
     res = json.loads(stem.with_suffix(".json").read_text())
     assert [(r["n_robots"], r["episodes"]) for r in res["rows"]] == [(4, 3)]
+    assert res["filter_settings"]["mode"] == "off" and res["filter_settings"]["solver"] == "fast"  # what ran, recorded
     assert res["rows"][0]["timeout"] == 1.0  # 10 steps are too few to reach anything
     md = stem.with_suffix(".md").read_text()
     assert md.count("\n") == 3 and "with obstacles" in md
