@@ -39,7 +39,7 @@ def main():
     p = env.EnvParams(n_static_min=3, n_static_max=3, max_steps=200)
     records = []
     for k in args.iterations:
-        fp = FilterParams(mode="certified", iterations=k)
+        fp = FilterParams(mode="certified", iterations=k, evade=False)  # the C filter has no evasion
         d = filter_inputs(jax.random.PRNGKey(7), p, fp, args.envs, args.steps)
         with tempfile.TemporaryDirectory() as out:
             codegen.write_c(fp, p.n_rays, out)

@@ -1,4 +1,4 @@
-"""Closed-loop safety of the certified check: collisions over >= 10,000 episodes.
+"""Closed-loop safety of the certified check alone (filter.evade off): collisions over >= 10,000 episodes.
 
     python benchmarks/safety.py [--envs 192] [--steps 300]
 
@@ -35,7 +35,7 @@ def main():
     from jaxform.safety import FilterParams
     from jaxform.safety.closed_loop import run
 
-    fp = FilterParams(mode="certified")
+    fp = FilterParams(mode="certified", evade=False)  # the check alone
     records = []
     total = {"episodes": 0, "collisions_static_or_robot": 0}
     t0 = time.perf_counter()

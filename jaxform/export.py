@@ -47,11 +47,12 @@ def export(run_dir: str, out: str, seed: int = 0, checkpoint: int | None = None,
         return paths
     from .safety import codegen
 
-    # The C is always the fast solver (the one training runs), with the run's horizon and iterations.
-    paths += codegen.write_c(fp.replace(solver="fast"), p.n_rays, os.path.join(out, "filter"))
+    # The C is always the fast solver (the one training runs), with the run's horizon and iterations, and
+    # without the evasion of moving obstacles (JAX only; filter.json records both).
+    paths += codegen.write_c(fp.replace(solver="fast", evade=False), p.n_rays, os.path.join(out, "filter"))
     with open(os.path.join(out, "filter", "filter.json"), "w") as f:
         json.dump({"mode": fp.mode, "solver": "fast", "horizon": fp.horizon, "iterations": fp.iterations,
-                   "n_rays": p.n_rays, "run_solver": fp.solver}, f, indent=1)
+                   "n_rays": p.n_rays, "run_solver": fp.solver, "evade": False, "run_evade": fp.evade}, f, indent=1)
     paths += [os.path.join(out, "filter", "filter.json"), os.path.join(out, "safety_filter.py")]
     shutil.copyfile(os.path.join(here, "deploy_filter.py"), paths[-1])
     return paths

@@ -13,7 +13,7 @@ from jaxform.safety import FilterParams, codegen
 from jaxform.safety.closed_loop import filter_inputs
 
 P = env.EnvParams(n_static_min=3, n_static_max=3, max_steps=200)
-FP = FilterParams(mode="certified", iterations=10)
+FP = FilterParams(mode="certified", iterations=10, evade=False)  # the C filter has no evasion (JAX only)
 
 
 def closed_loop(n_envs=24, steps=45):

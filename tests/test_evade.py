@@ -5,14 +5,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxform import config
+from jaxform import config, env
 from jaxform.env.geometry import lidar_scan
 from jaxform.episodes import case_records
 from jaxform.protocols import cases
 from jaxform.rollout import heuristic_policy
 from jaxform.safety import FilterParams
 from jaxform.safety.evade import arc_points, candidate_paths, evade, moving_returns, path_margins
-from jaxform.safety.shield import filter_actions, init_memory, reset_memory
+from jaxform.safety.shield import filter_actions, init_memory, reset_memory, tracks
 
 R, HALF, LIDAR_MAX = 40, 5.0, 3.5
 NO_SEG = (jnp.zeros((4, 2)), jnp.zeros((4, 2)), jnp.zeros((4,), bool), jnp.zeros((4,), bool))
@@ -92,7 +92,6 @@ def test_memory_shifts_the_scans_and_resets_ended_episodes():
     p, fp = s["env"], s["filter"]
     mem = init_memory(fp, p, (2,))
     assert mem["ranges"].shape == (2, p.n_robots, 3, p.n_rays) and mem["warm"].shape == (2, p.n_robots, 20, 2)
-    from jaxform import env
     obs, st = jax.vmap(env.reset, (0, None))(jax.random.split(jax.random.PRNGKey(0), 2), p)
     a = jnp.zeros((2, p.n_robots, 2))
     step = jax.jit(lambda m: filter_actions(fp, p, st.pose, obs, a, m))
@@ -114,3 +113,16 @@ def test_evasion_cuts_collisions_with_moving_obstacles():
     hits = [float(np.mean(np.asarray(case_records(act, case, fp.replace(evade=e), 0, 6)["outcome"]) == 2))
             for e in (False, True)]
     assert hits[1] < hits[0], hits
+
+
+def test_the_default_certified_filter_evades_and_training_is_untouched():
+    """filter.evade is on by default, yet acts only in the certified mode: the paper mode that training
+    runs keeps no scans (its memory is the NMPC's warm start alone) and returns the same actions."""
+    s = config.load_dict({})
+    p, fp = s["env"], s["filter"]
+    assert fp.evade and tracks(fp.replace(mode="certified")) and not tracks(fp)
+    assert set(init_memory(fp, p, (2,))) == {"warm"}
+    obs, state = jax.vmap(env.reset, (0, None))(jax.random.split(jax.random.PRNGKey(3), 2), p)
+    a = jnp.full((2, p.n_robots, 2), 0.5)
+    got = [filter_actions(fp.replace(evade=e), p, state.pose, obs, a, init_memory(fp, p, (2,)))[0] for e in (True, False)]
+    np.testing.assert_array_equal(np.asarray(got[0]), np.asarray(got[1]))

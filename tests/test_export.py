@@ -96,9 +96,10 @@ def test_the_exported_c_filter_runs_without_jax_and_equals_the_jax_filter(export
     """The deploy loop's last step: observation -> safety_filter.py (the generated C, built with its
     Makefile) -> (v, w), in a process without JAX, against shield.filter_actions on the same robots."""
     root, s = exported
-    out, fp = root / "out", s["filter"].replace(mode="certified")
+    out, fp = root / "out", s["filter"].replace(mode="certified", evade=False)  # the C has no evasion
     p = s["env"].replace(n_static_min=8, n_static_max=8)  # cylinders near the robots, so the filter acts
-    assert json.load(open(out / "filter" / "filter.json"))["mode"] == "certified"
+    meta = json.load(open(out / "filter" / "filter.json"))
+    assert meta["mode"] == "certified" and meta["evade"] is False and meta["run_evade"] is True
     subprocess.run(["make", "-C", str(out / "filter"), "CFLAGS=-O1"], check=True, capture_output=True, timeout=300)
     rec = _recorded(p, n_envs=40, steps=2)  # 240 robot-steps
     lo, hi = env.action_bounds(p)

@@ -99,7 +99,7 @@ filter:
   other_speed: 0.75
   lidar_min: 0.12
   escape_gain: 2.0
-  evade: false
+  evade: true
   track_steps: 5
   track_threshold: 0.04
   obstacle_speed: 0.3
