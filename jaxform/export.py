@@ -49,10 +49,11 @@ def export(run_dir: str, out: str, seed: int = 0, checkpoint: int | None = None,
 
     # The C is always the fast solver (the one training runs), with the run's horizon and iterations, and
     # without the evasion of moving obstacles (JAX only; filter.json records both).
-    paths += codegen.write_c(fp.replace(solver="fast", evade=False), p.n_rays, os.path.join(out, "filter"))
+    c_fp = fp.replace(solver="fast", evade=False)
+    paths += codegen.write_c(c_fp, p.n_rays, os.path.join(out, "filter"))
     with open(os.path.join(out, "filter", "filter.json"), "w") as f:
-        json.dump({"mode": fp.mode, "solver": "fast", "horizon": fp.horizon, "iterations": fp.iterations,
-                   "n_rays": p.n_rays, "run_solver": fp.solver, "evade": False, "run_evade": fp.evade}, f, indent=1)
+        json.dump({"mode": c_fp.mode, "solver": c_fp.solver, "horizon": c_fp.horizon, "iterations": c_fp.iterations,
+                   "n_rays": p.n_rays, "run_solver": fp.solver, "evade": c_fp.evade, "run_evade": fp.evade}, f, indent=1)
     paths += [os.path.join(out, "filter", "filter.json"), os.path.join(out, "safety_filter.py")]
     shutil.copyfile(os.path.join(here, "deploy_filter.py"), paths[-1])
     return paths
