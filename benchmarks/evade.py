@@ -90,8 +90,9 @@ def main():
                             **{f"{k}_sd": round(float(np.std([r[k] for r in rs])), 4) for k in ("success", "collision")}})
             print(summary[-1])
     path = write_results(args.name, records, {"summary": summary, "agent": args.run, "checkpoint": it,
-                                            "filter": {k: getattr(base, k) for k in ("track_steps", "track_threshold",
-                                                       "obstacle_speed", "evade_horizon", "evade_turn_speed")}})
+                                            "filter": {k: getattr(base, k) for k in ("solver", "iterations", "newton",
+                                                       "horizon", "track_steps", "track_threshold", "obstacle_speed",
+                                                       "evade_horizon", "evade_turn_speed")}})
     print("wrote", path)
 
 

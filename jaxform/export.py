@@ -19,11 +19,18 @@ import numpy as np
 from .config import ArgumentParser
 
 
+C_ITERATIONS = 10  # the C's K when the run executes another solver: the trainer's K in configs/, c_filter.json's row
+
+
 def export(run_dir: str, out: str, seed: int = 0, checkpoint: int | None = None,
-           filter_mode: str | None = None) -> list[str]:
+           filter_mode: str | None = None, c_iterations: int | None = None) -> list[str]:
     from . import checkpoint as ck
     from . import env
+    from .config import ConfigError
     from .env import action_bounds
+
+    if c_iterations is not None and c_iterations < 1:  # before anything is written
+        raise ConfigError("--c-iterations", f"must be at least 1, got {c_iterations}")
 
     params, sections = ck.load_actor(run_dir, seed, checkpoint)
     p = sections["env"]
@@ -47,13 +54,17 @@ def export(run_dir: str, out: str, seed: int = 0, checkpoint: int | None = None,
         return paths
     from .safety import codegen
 
-    # The C is always the fast solver (the one training runs), with the run's horizon and iterations, and
-    # without the evasion of moving obstacles (JAX only; filter.json records both).
-    c_fp = fp.replace(solver="fast", evade=False)
+    # The C is always the fast solver (the one training runs) at the run's horizon, and without the evasion
+    # of moving obstacles (JAX only). A run that executes the gated or exact solver keeps the trainer's K
+    # in C, not the exact lane's few steps. filter.json records what the run had beside what the C has.
+    if c_iterations is None:
+        c_iterations = fp.iterations if fp.solver == "fast" else C_ITERATIONS
+    c_fp = fp.replace(solver="fast", evade=False, iterations=c_iterations)
     paths += codegen.write_c(c_fp, p.n_rays, os.path.join(out, "filter"))
     with open(os.path.join(out, "filter", "filter.json"), "w") as f:
         json.dump({"mode": c_fp.mode, "solver": c_fp.solver, "horizon": c_fp.horizon, "iterations": c_fp.iterations,
-                   "n_rays": p.n_rays, "run_solver": fp.solver, "evade": c_fp.evade, "run_evade": fp.evade}, f, indent=1)
+                   "n_rays": p.n_rays, "run_solver": fp.solver, "run_iterations": fp.iterations,
+                   "evade": c_fp.evade, "run_evade": fp.evade}, f, indent=1)
     paths += [os.path.join(out, "filter", "filter.json"), os.path.join(out, "safety_filter.py")]
     shutil.copyfile(os.path.join(here, "deploy_filter.py"), paths[-1])
     return paths
@@ -68,11 +79,13 @@ def main(argv=None) -> int:
                     help="the actors saved at this iteration (default: the latest full checkpoint)")
     ap.add_argument("--filter", choices=("paper", "certified", "off"), default=None,
                     help="the safety filter to write as C (default: the run's filter.mode; off writes none)")
+    ap.add_argument("--c-iterations", type=int, default=None,
+                    help=f"the C solver's K (default: the run's filter.iterations if its solver is fast, else {C_ITERATIONS})")
     args = ap.parse_args(argv)
     from .config import ConfigError
 
     try:
-        paths = export(args.run, args.out, args.seed, args.checkpoint, args.filter)
+        paths = export(args.run, args.out, args.seed, args.checkpoint, args.filter, args.c_iterations)
     except (ConfigError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

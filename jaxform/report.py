@@ -151,6 +151,18 @@ def filter_tables(root: str, protocol: str, paper: Optional[dict] = None, key=la
     return lines[:-1] if found else [f"_{NOT_RUN}_"]
 
 
+def solver_note(evals: list) -> str:
+    """` (solver fast, K = 10, evasion on)` from the files' `filter_settings`, when every file has the same
+    ones (files from before jaxform recorded them have none: nothing is claimed for them)."""
+    got = [e.get("filter_settings") for e in evals]
+    if not got[0] or any(g != got[0] for g in got):
+        return ""
+    f = got[0]
+    newton = f", newton {f['newton']}" if f["solver"] != "fast" else ""
+    evade = f", evasion {'on' if f['evade'] else 'off'}" if f["mode"] == "certified" else ""
+    return f" (solver {f['solver']}, K = {f['iterations']}{newton}{evade})"
+
+
 def rows_table(evals: list, paper: Optional[dict] = None, key=lambda r: r["case"]) -> list:
     """One row per case of a protocol's evaluations (one per trained seed): as evaluated with one seed, the
     mean (± sd for success) over the seeds with several. `final form.` is the last quarter's formation
@@ -159,8 +171,8 @@ def rows_table(evals: list, paper: Optional[dict] = None, key=lambda r: r["case"
         return [f"_{NOT_RUN}_"]
     n = len(evals)
     names = f"`{os.path.basename(evals[0]['path'])}`" + (" and its `_seedS` files" if n > 1 else "")
-    lines = [f"Filter at execution: `{evals[0]['filter']}`; " + (f"{n} seeds, mean ± sd over seeds; " if n > 1 else "")
-             + f"{names}.", ""]
+    lines = [f"Filter at execution: `{evals[0]['filter']}`{solver_note(evals)}; "
+             + (f"{n} seeds, mean ± sd over seeds; " if n > 1 else "") + f"{names}.", ""]
     head = ["case", "success", "collision", "at rest", "timeout", "time (s)", "formation error (m)",
             "final form. (m)"] + (["paper success"] if paper else [])
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]

@@ -115,6 +115,26 @@ def test_the_exported_c_filter_runs_without_jax_and_equals_the_jax_filter(export
     assert np.mean(np.abs(got - want).max(-1) > 1e-3) < 0.01  # float32 JAX, float64 C
 
 
+def test_a_run_that_executes_the_gated_solver_exports_the_trainers_k_in_c(exported, tmp_path, capsys):
+    """The committed agents execute gated K = 6 (the exact lane's few steps); the C is the fast solver and
+    must not inherit that K. filter.json names both. A bad --c-iterations writes nothing."""
+    root, _ = exported
+    run = tmp_path / "run"
+    shutil.copytree(root / "run", run)
+    cfg = (run / "config.yaml").read_text()
+    head, tail = cfg.split("filter:\n", 1)
+    tail = tail.replace("  solver: fast\n", "  solver: gated\n", 1).replace("  iterations: 2\n", "  iterations: 6\n", 1)
+    (run / "config.yaml").write_text(head + "filter:\n" + tail)
+    assert export.main([str(run), "--out", str(tmp_path / "out"), "--filter", "certified"]) == 0
+    meta = json.load(open(tmp_path / "out" / "filter" / "filter.json"))
+    assert (meta["solver"], meta["iterations"], meta["run_solver"], meta["run_iterations"]) == \
+        ("fast", export.C_ITERATIONS, "gated", 6)
+    capsys.readouterr()
+    assert export.main([str(run), "--out", str(tmp_path / "bad"), "--c-iterations", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--c-iterations" in err and len(err.splitlines()) == 1 and not (tmp_path / "bad").exists()
+
+
 def test_export_reports_a_missing_run_in_one_line(tmp_path, capsys):
     assert export.main([str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()

@@ -298,3 +298,18 @@ def test_spath_formation_error_by_start_configuration_by_hand():
     np.testing.assert_allclose(np.abs(np.asarray(s.pose[:, :2])), P.goal_half, atol=0.21)
     text = results.markdown({"protocol": "spath", "rows": [dict(row, time_std_s=0.0)]})
     assert "three_corners 6.00" in text and "face_to_face 9.00" in text
+
+
+def test_the_filter_line_names_the_solver_only_where_every_file_recorded_the_same():
+    from jaxform.report import rows_table
+
+    row = four_scored_episodes()
+    fs = {"mode": "certified", "solver": "gated", "horizon": 20, "iterations": 6, "newton": 3, "evade": True}
+    ev = lambda path, **kw: {"path": path, "filter": "certified", "rows": [row], **kw}  # noqa: E731
+    line = rows_table([ev("goal_certified.json", filter_settings=fs)])[0]
+    assert line.startswith("Filter at execution: `certified` (solver gated, K = 6, newton 3, evasion on); ")
+    fast = dict(fs, solver="fast", iterations=10, mode="paper")
+    assert "(solver fast, K = 10);" in rows_table([ev("goal_paper.json", filter_settings=fast)])[0]
+    for two in ([ev("a.json", filter_settings=fs), ev("b.json", filter_settings=fast)], [ev("a.json", filter_settings=fs), ev("b.json")],
+                [ev("a.json")]):  # different settings, or a file from before they were recorded: no claim
+        assert rows_table(two)[0].startswith("Filter at execution: `certified`; ")
