@@ -20,6 +20,19 @@ from .config import ArgumentParser
 
 
 C_ITERATIONS = 10  # the C's K when the run executes another solver: the trainer's K in configs/, c_filter.json's row
+EVADE_KEYS = ("track_steps", "track_threshold", "obstacle_speed", "evade_horizon", "evade_turn_speed", "dt", "v_max",
+              "w_max", "body_radius", "collision_dist", "corner_margin", "other_speed")  # deploy_filter.evade's
+
+
+def filter_json(c_fp, p, run_fp=None) -> dict:
+    """DIR/filter/filter.json: what the C filter is (c_fp, env params p) and what deploy_filter.py's
+    evasion needs; run_fp, the run's own filter, beside it."""
+    run_fp = c_fp if run_fp is None else run_fp
+    evade = c_fp.mode == "certified" and c_fp.evade
+    q = {k: getattr(c_fp, k) for k in EVADE_KEYS} | {"lidar_max": p.lidar_max, "neighbour_skip": p.neighbour_skip}
+    return {"mode": c_fp.mode, "solver": c_fp.solver, "horizon": c_fp.horizon, "iterations": c_fp.iterations,
+            "n_rays": p.n_rays, "run_solver": run_fp.solver, "run_iterations": run_fp.iterations,
+            "evade": evade, **({"evade_params": q} if evade else {})}
 
 
 def export(run_dir: str, out: str, seed: int = 0, checkpoint: int | None = None,
@@ -54,17 +67,16 @@ def export(run_dir: str, out: str, seed: int = 0, checkpoint: int | None = None,
         return paths
     from .safety import codegen
 
-    # The C is always the fast solver (the one training runs) at the run's horizon, and without the evasion
-    # of moving obstacles (JAX only). A run that executes the gated or exact solver keeps the trainer's K
-    # in C, not the exact lane's few steps. filter.json records what the run had beside what the C has.
+    # The C is always the fast solver (the one training runs) at the run's horizon; a run that executes the
+    # gated or exact solver keeps the trainer's K in C, not the exact lane's few steps. The evasion of
+    # moving obstacles runs in safety_filter.py (numpy) between the C filter and the C check, with the
+    # constants below. filter.json records what the run had beside what the C has.
     if c_iterations is None:
         c_iterations = fp.iterations if fp.solver == "fast" else C_ITERATIONS
-    c_fp = fp.replace(solver="fast", evade=False, iterations=c_iterations)
+    c_fp = fp.replace(solver="fast", iterations=c_iterations)
     paths += codegen.write_c(c_fp, p.n_rays, os.path.join(out, "filter"))
     with open(os.path.join(out, "filter", "filter.json"), "w") as f:
-        json.dump({"mode": c_fp.mode, "solver": c_fp.solver, "horizon": c_fp.horizon, "iterations": c_fp.iterations,
-                   "n_rays": p.n_rays, "run_solver": fp.solver, "run_iterations": fp.iterations,
-                   "evade": c_fp.evade, "run_evade": fp.evade}, f, indent=1)
+        json.dump(filter_json(c_fp, p, fp), f, indent=1)
     paths += [os.path.join(out, "filter", "filter.json"), os.path.join(out, "safety_filter.py")]
     shutil.copyfile(os.path.join(here, "deploy_filter.py"), paths[-1])
     return paths

@@ -1,6 +1,7 @@
 """The safety filter as C (jaxform.safety.codegen) against jaxform's own filter, on the inputs it meets
 in closed loop among cylinders and neighbours."""
 
+import ctypes
 import shutil
 import subprocess
 
@@ -13,7 +14,7 @@ from jaxform.safety import FilterParams, codegen
 from jaxform.safety.closed_loop import filter_inputs
 
 P = env.EnvParams(n_static_min=3, n_static_max=3, max_steps=200)
-FP = FilterParams(mode="certified", iterations=10, evade=False)  # the C filter has no evasion (JAX only)
+FP = FilterParams(mode="certified", iterations=10, evade=False)  # the NMPC and check (the evasion: deploy_filter.py)
 
 
 def closed_loop(n_envs=24, steps=45):
@@ -24,7 +25,8 @@ def run_function(f, d):
     """The casadi Function on every row of d."""
     m = len(d["x0"])
     out = f.map(m)(*(d[k].T for k in ("x0", "a_rl", "points", "warm", "ranges")))
-    return {"a_safe": np.asarray(out[1]).T, "warm_next": np.asarray(out[2]).T, "fallback": np.asarray(out[5]).T}
+    return {"a_nmpc": np.asarray(out[0]).T, "a_safe": np.asarray(out[1]).T, "warm_next": np.asarray(out[2]).T,
+            "fallback": np.asarray(out[5]).T}
 
 
 @pytest.fixture(scope="module")
@@ -68,6 +70,15 @@ def test_compiled_c_equals_the_function_and_the_trained_float32_filter(loop64, t
 
     a, warm, k = c_filter(loop64)
     np.testing.assert_allclose(a, loop64["a_safe"], atol=1e-9)
+    # the check's own entry point (the deployed evasion's action goes through it) on the NMPC's actions
+    a_nmpc = run_function(codegen.filter_function(FP, P.n_rays), loop64)["a_nmpc"]
+    check = ctypes.CDLL(str(tmp_path / "libjaxform_filter.so")).jaxform_certify
+    check.argtypes, check.restype = [ctypes.POINTER(ctypes.c_double)] * 3, ctypes.c_int
+    ptr = lambda x: x.ctypes.data_as(ctypes.POINTER(ctypes.c_double))  # noqa: E731
+    for i in range(0, len(a), 7):
+        nmpc, ranges, out = np.ascontiguousarray(a_nmpc[i]), np.ascontiguousarray(loop64["ranges"][i]), np.zeros(2)
+        assert check(ptr(nmpc), ptr(ranges), ptr(out)) == loop64["fallback"][i, 0]
+        np.testing.assert_allclose(out, loop64["a_safe"][i], atol=1e-12)
     np.testing.assert_allclose(warm, loop64["warm_next"], atol=1e-9)
     np.testing.assert_array_equal(k, loop64["fallback"][:, 0])
     # Against the filter as it trains (float32): the C in float64 on the same inputs. The gap is float32's

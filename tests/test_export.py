@@ -96,10 +96,11 @@ def test_the_exported_c_filter_runs_without_jax_and_equals_the_jax_filter(export
     """The deploy loop's last step: observation -> safety_filter.py (the generated C, built with its
     Makefile) -> (v, w), in a process without JAX, against shield.filter_actions on the same robots."""
     root, s = exported
-    out, fp = root / "out", s["filter"].replace(mode="certified", evade=False)  # the C has no evasion
+    # one robot-step at a time from a fresh memory: the evasion, which needs 5 past scans, is inert
+    out, fp = root / "out", s["filter"].replace(mode="certified", evade=False)
     p = s["env"].replace(n_static_min=8, n_static_max=8)  # cylinders near the robots, so the filter acts
     meta = json.load(open(out / "filter" / "filter.json"))
-    assert meta["mode"] == "certified" and meta["evade"] is False and meta["run_evade"] is True
+    assert meta["mode"] == "certified" and meta["evade"] is True and meta["evade_params"]["track_steps"] == 5
     subprocess.run(["make", "-C", str(out / "filter"), "CFLAGS=-O1"], check=True, capture_output=True, timeout=300)
     rec = _recorded(p, n_envs=40, steps=2)  # 240 robot-steps
     lo, hi = env.action_bounds(p)
@@ -113,6 +114,64 @@ def test_the_exported_c_filter_runs_without_jax_and_equals_the_jax_filter(export
     got, want = np.load(tmp_path / "res.npz")["a_safe"], np.asarray(want[:, 0])
     assert np.mean(np.abs(want - rec["a_rl"]).max(-1) > 0.05) > 0.1  # the filter changed these actions
     assert np.mean(np.abs(got - want).max(-1) > 1e-3) < 0.01  # float32 JAX, float64 C
+
+
+SEQUENCE = """
+import sys
+for m in ("jax", "jaxlib", "flax", "jaxform"):
+    sys.modules[m] = None
+sys.path.insert(0, sys.argv[1])
+import numpy as np, safety_filter
+d = np.load(sys.argv[2])  # robot-steps in order: pose (T, M, 3), points (T, M, 3, 2), a_rl (T, M, 2), scan (T, M, R)
+T, M = d["pose"].shape[:2]
+sf = safety_filter.SafetyFilter(sys.argv[1], n_robots=M)
+a, ev = np.zeros((T, M, 2)), np.zeros((T, M), bool)
+for t in range(T):
+    for i in range(M):
+        a[t, i] = sf(i, d["pose"][t, i], d["points"][t, i], d["a_rl"][t, i], d["scan"][t, i])[0]
+        ev[t, i] = sf.evading[i]
+np.savez(sys.argv[3], a_safe=a, evading=ev)
+"""
+
+
+@pytest.mark.skipif(shutil.which("cc") is None or shutil.which("make") is None, reason="needs a C compiler and make")
+def test_the_deployed_filter_evades_moving_obstacles_as_the_jax_filter_does(exported, tmp_path):
+    """safety_filter.py's evasion (numpy, between the C filter and the C check) against the certified JAX
+    filter with filter.evade over closed-loop episodes among 4 moving obstacles: the same scans, poses
+    and proposals in order, each robot's memory carried step to step on both sides."""
+    from jaxform.env.observation import perceived_points
+    from jaxform.episodes import closed_loop_step, episode_keys, episode_start
+    from jaxform.protocols import cases
+    from jaxform.rollout import heuristic_policy
+
+    root, s = exported
+    out = root / "out"
+    subprocess.run(["make", "-C", str(out / "filter"), "CFLAGS=-O1"], check=True, capture_output=True, timeout=300)
+    meta = json.load(open(out / "filter" / "filter.json"))
+    fp = s["filter"].replace(mode="certified", solver="fast", iterations=meta["iterations"])
+    assert fp.evade
+    case = [c for c in cases("more_obstacles", s["env"], 24, 60) if c.label == "4 dynamic"][0]
+    p, act = case.params, heuristic_policy(case.params)
+    step = closed_loop_step(act, p, fp)
+
+    def one(key):
+        carry, k = episode_start(key, p, fp)
+        return jax.lax.scan(step, carry, jax.random.split(k, 60))[1]
+
+    o = jax.jit(jax.vmap(one))(episode_keys(0, 5, 24))  # (E, T, ...)
+    obs, pose = np.asarray(o["obs"]), np.asarray(o["state"].pose)  # (E, T, N, D), (E, T, N, 3)
+    nbrs, obst = jax.vmap(jax.vmap(lambda ob, x: perceived_points(ob, x, p)))(o["obs"], o["state"].pose)
+    flat = lambda v: np.swapaxes(np.asarray(v), 0, 1).reshape((60, -1) + np.asarray(v).shape[3:])  # noqa: E731
+    rec = {"pose": flat(pose), "points": flat(np.concatenate([np.asarray(nbrs), np.asarray(obst)[..., None, :]], -2)),
+           "a_rl": flat(jax.vmap(jax.vmap(act))(o["obs"])), "scan": flat(obs[..., : p.n_rays])}
+    np.savez(tmp_path / "seq.npz", **rec)
+    subprocess.run([sys.executable, "-c", SEQUENCE, str(out), str(tmp_path / "seq.npz"), str(tmp_path / "res.npz")],
+                   check=True, timeout=300)
+    res = np.load(tmp_path / "res.npz")
+    want, evading = flat(o["action"]), flat(o["finfo"]["evading"])
+    assert evading.mean() > 0.01  # the evasion acted on both sides, on the same robot-steps
+    assert np.mean(res["evading"] != evading) < 0.005  # measured 0 of 4,320
+    assert np.mean(np.abs(res["a_safe"] - want).max(-1) > 1e-3) < 0.005  # float32 JAX, float64 C and numpy: 0.02%
 
 
 def test_a_run_that_executes_the_gated_solver_exports_the_trainers_k_in_c(exported, tmp_path, capsys):

@@ -54,7 +54,7 @@ class FilterParams:
     lidar_min: float = 0.12
     escape_gain: float = 2.0  # rad/s per rad: the last fallback's turn away from the nearest return
     # --- the certified mode's evasion of moving obstacles (evade.py, docs/safety.md) ---
-    evade: bool = struct.field(pytree_node=False, default=True)  # acts in the certified mode only; not in the C filter
+    evade: bool = struct.field(pytree_node=False, default=True)  # acts in the certified mode only (deployed: numpy, deploy_filter.py)
     track_steps: int = struct.field(pytree_node=False, default=5)  # the old scan is this many steps back
     track_threshold: float = 0.04  # m nearer than the old scan saw: a moving return
     obstacle_speed: float = 0.3  # m/s: the assumed bound on a moving obstacle's speed
