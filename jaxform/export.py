@@ -4,7 +4,8 @@ Writes DIR/actor.npz (the actor MLP's kernels and biases, the action box), DIR/p
 observation needs: rays, lidar range, the neighbour rule) and DIR/policy.py (jaxform/deploy.py: numpy
 only, `Policy(DIR).observe(...)` and `.act(obs)`); and the run's safety filter as C in DIR/filter/
 (jaxform/safety/codegen.py; `make -C DIR/filter` builds it) with DIR/safety_filter.py, its numpy and
-ctypes caller (jaxform/deploy_filter.py).
+ctypes caller (jaxform/deploy_filter.py), which in the certified mode also runs the evasion of moving
+obstacles in numpy.
 """
 
 from __future__ import annotations
