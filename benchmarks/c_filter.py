@@ -82,12 +82,10 @@ def main():
 
 
 def deployed_evasion(args, p0) -> list:
-    import jax
     import numpy as np
 
     from jaxform import deploy_filter
-    from jaxform.env.observation import perceived_points
-    from jaxform.episodes import closed_loop_step, episode_keys, episode_start
+    from jaxform.episodes import episode_keys, robot_steps
     from jaxform.export import filter_json
     from jaxform.protocols import cases
     from jaxform.rollout import heuristic_policy
@@ -96,19 +94,9 @@ def deployed_evasion(args, p0) -> list:
     k, steps = args.iterations[0], 60
     fp = FilterParams(mode="certified", iterations=k)
     case = [c for c in cases("more_obstacles", p0, args.evade_envs, steps) if c.label == "4 dynamic"][0]
-    p, act = case.params, heuristic_policy(case.params)
-    step = closed_loop_step(act, p, fp)
-
-    def one(key):
-        carry, kk = episode_start(key, p, fp)
-        return jax.lax.scan(step, carry, jax.random.split(kk, steps))[1]
-
-    o = jax.jit(jax.vmap(one))(episode_keys(0, 5, args.evade_envs))  # (E, T, ...)
-    nbrs, obst = jax.vmap(jax.vmap(lambda ob, x: perceived_points(ob, x, p)))(o["obs"], o["state"].pose)
-    flat = lambda v: np.swapaxes(np.asarray(v), 0, 1).reshape((steps, -1) + np.asarray(v).shape[3:])  # noqa: E731
-    pose, scan, a_rl = flat(o["state"].pose), flat(np.asarray(o["obs"])[..., : p.n_rays]), flat(jax.vmap(jax.vmap(act))(o["obs"]))
-    points = flat(np.concatenate([np.asarray(nbrs), np.asarray(obst)[..., None, :]], -2))
-    want, evading = flat(o["action"]), flat(o["finfo"]["evading"])
+    p = case.params
+    d = robot_steps(heuristic_policy(p), p, fp, episode_keys(0, 5, args.evade_envs), steps)
+    pose, points, a_rl, scan, want, evading = (d[key] for key in ("pose", "points", "a_rl", "scan", "a_safe", "evading"))
     records = []
     for evade in (False, True):
         with tempfile.TemporaryDirectory() as out:

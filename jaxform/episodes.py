@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import env
+from .env.observation import perceived_points
 from .env.scenarios import CONFIGS, path_start_config
 from .protocols import Case, cases
 from .safety.shield import filter_actions, init_memory
@@ -208,3 +209,22 @@ def replay(key, act, case: Case, fp, i: int):
     outcome = int(np.asarray(outcomes)[n - 1]) if dones.any() else 0
     # The last state of an ended episode is the auto-reset one: show the one before it.
     return jax.tree.map(lambda x: np.asarray(x), states), np.asarray(horizons), n - 1 if dones.any() else n, outcome
+
+
+def robot_steps(act: Callable, p: env.EnvParams, fp, keys, steps: int) -> dict:
+    """What each robot had and what the filter sent, at every step of one episode per key (E,), robots
+    flattened in order (M = E x N) for replaying the filter outside JAX (the deployed one): pose (T, M, 3),
+    points (T, M, 3, 2) (the two neighbours and the nearest obstacle point, as perceived), a_rl (T, M, 2),
+    scan (T, M, R), a_safe (T, M, 2) and evading (T, M) (False without the evasion). Episodes that end
+    go on after the env's auto-reset, as closed_loop_step does, with the filter's memory carried."""
+    def one(key):
+        carry, k = episode_start(key, p, fp)
+        return jax.lax.scan(closed_loop_step(act, p, fp), carry, jax.random.split(k, steps))[1]
+
+    o = jax.jit(jax.vmap(one))(keys)  # (E, T, ...)
+    obs, pose = o["obs"], o["state"].pose  # (E, T, N, D), (E, T, N, 3)
+    nbrs, obstacle = jax.vmap(jax.vmap(lambda ob, x: perceived_points(ob, x, p)))(obs, pose)
+    flat = lambda v: np.swapaxes(np.asarray(v), 0, 1).reshape((steps, -1) + np.shape(v)[3:])  # noqa: E731
+    return {"pose": flat(pose), "points": flat(jnp.concatenate([nbrs, obstacle[..., None, :]], -2)),
+            "a_rl": flat(jax.vmap(jax.vmap(act))(obs)), "scan": flat(obs[..., : p.n_rays]),
+            "a_safe": flat(o["action"]), "evading": flat(o["finfo"].get("evading", jnp.zeros(pose.shape[:3], bool)))}

@@ -139,8 +139,7 @@ def test_the_deployed_filter_evades_moving_obstacles_as_the_jax_filter_does(expo
     """safety_filter.py's evasion (numpy, between the C filter and the C check) against the certified JAX
     filter with filter.evade over closed-loop episodes among 4 moving obstacles: the same scans, poses
     and proposals in order, each robot's memory carried step to step on both sides."""
-    from jaxform.env.observation import perceived_points
-    from jaxform.episodes import closed_loop_step, episode_keys, episode_start
+    from jaxform.episodes import episode_keys, robot_steps
     from jaxform.protocols import cases
     from jaxform.rollout import heuristic_policy
 
@@ -151,24 +150,12 @@ def test_the_deployed_filter_evades_moving_obstacles_as_the_jax_filter_does(expo
     fp = s["filter"].replace(mode="certified", solver="fast", iterations=meta["iterations"])
     assert fp.evade
     case = [c for c in cases("more_obstacles", s["env"], 24, 60) if c.label == "4 dynamic"][0]
-    p, act = case.params, heuristic_policy(case.params)
-    step = closed_loop_step(act, p, fp)
-
-    def one(key):
-        carry, k = episode_start(key, p, fp)
-        return jax.lax.scan(step, carry, jax.random.split(k, 60))[1]
-
-    o = jax.jit(jax.vmap(one))(episode_keys(0, 5, 24))  # (E, T, ...)
-    obs, pose = np.asarray(o["obs"]), np.asarray(o["state"].pose)  # (E, T, N, D), (E, T, N, 3)
-    nbrs, obst = jax.vmap(jax.vmap(lambda ob, x: perceived_points(ob, x, p)))(o["obs"], o["state"].pose)
-    flat = lambda v: np.swapaxes(np.asarray(v), 0, 1).reshape((60, -1) + np.asarray(v).shape[3:])  # noqa: E731
-    rec = {"pose": flat(pose), "points": flat(np.concatenate([np.asarray(nbrs), np.asarray(obst)[..., None, :]], -2)),
-           "a_rl": flat(jax.vmap(jax.vmap(act))(o["obs"])), "scan": flat(obs[..., : p.n_rays])}
+    rec = robot_steps(heuristic_policy(case.params), case.params, fp, episode_keys(0, 5, 24), 60)
+    want, evading = rec.pop("a_safe"), rec.pop("evading")
     np.savez(tmp_path / "seq.npz", **rec)
     subprocess.run([sys.executable, "-c", SEQUENCE, str(out), str(tmp_path / "seq.npz"), str(tmp_path / "res.npz")],
                    check=True, timeout=300)
     res = np.load(tmp_path / "res.npz")
-    want, evading = flat(o["action"]), flat(o["finfo"]["evading"])
     assert evading.mean() > 0.01  # the evasion acted on both sides, on the same robot-steps
     assert np.mean(res["evading"] != evading) < 0.005  # measured 0 of 4,320
     assert np.mean(np.abs(res["a_safe"] - want).max(-1) > 1e-3) < 0.005  # float32 JAX, float64 C and numpy: 0.02%
