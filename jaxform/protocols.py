@@ -19,6 +19,7 @@ from .env.params import STARTS
 
 PROTOCOLS = ("goal", "goal_obstacles", "spath", "configs", "configs_obstacles", "more_obstacles", "generalisation")
 N_PATH_TESTS = 120  # 8 paths x 15 start configurations
+GOAL_RADIUS = 0.2  # m: the paper's goal (../shared/spec.md), whatever radius a run trained with
 
 
 @dataclass(frozen=True)
@@ -37,8 +38,9 @@ def cases(protocol: str, base: env.EnvParams, episodes: Optional[int] = None, st
     (`train.eval_stuck_ends`). The paper's tests end on the goal, a collision or the step limit
     (../shared/spec.md, test episode), and its robots "moved sequentially" in face-to-face: a robot
     waiting its turn for 3 s is stuck by the training rule. The S-path never ends on it."""
-    single = base.replace(mode="single", max_steps=steps, start="random", n_static_min=0, n_static_max=0,
-                          n_dynamic_min=0, n_dynamic_max=0, static_kinds=("cylinder",), stuck_ends=stuck_ends)
+    single = base.replace(mode="single", max_steps=steps, start="random", goal_radius=GOAL_RADIUS, n_static_min=0,
+                          n_static_max=0, n_dynamic_min=0, n_dynamic_max=0, static_kinds=("cylinder",),
+                          stuck_ends=stuck_ends)
     cylinders = single.replace(n_static_min=3, n_static_max=3)  # stage 2's training scenario
     if protocol == "goal":
         return [Case("no obstacles", single, episodes or 1000, steps)]

@@ -160,6 +160,9 @@ def test_protocols_cover_the_papers_tables():
             env.check_env_params(c.params)
     with pytest.raises(ValueError, match="protocol"):
         protocols.cases("nope", P)
+    # the tests' goal is the paper's 0.2 m whatever radius the run trained with
+    for p in protocols.PROTOCOLS:
+        assert {c.params.goal_radius for c in protocols.cases(p, P.replace(goal_radius=0.1))} == {0.2}
 
 
 @pytest.mark.parametrize("radius, turn", [(2.0, 0.0), (3.0, 0.8)])
