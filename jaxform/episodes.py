@@ -56,7 +56,7 @@ def closed_loop_step(act: Callable, p: env.EnvParams, fp) -> Callable:
         a_rl = act(obs)  # (N, 2)
         a, mem, finfo = filter_actions(fp, p, s.pose, obs, a_rl, mem)
         obs2, s2, reward, term, trunc, info = env.step(key, s, a, p, a_rl)
-        out = {"obs": obs, "state": s, "action": a, "finfo": finfo, "reward": reward, "term": term,
+        out = {"obs": obs, "state": s, "a_rl": a_rl, "action": a, "finfo": finfo, "reward": reward, "term": term,
                "done": term | trunc, "info": info, "next_state": s2}
         return (obs2, s2, mem), out
 
@@ -219,12 +219,12 @@ def robot_steps(act: Callable, p: env.EnvParams, fp, keys, steps: int) -> dict:
     go on after the env's auto-reset, as closed_loop_step does, with the filter's memory carried."""
     def one(key):
         carry, k = episode_start(key, p, fp)
-        return jax.lax.scan(closed_loop_step(act, p, fp), carry, jax.random.split(k, steps))[1]
+        o = jax.lax.scan(closed_loop_step(act, p, fp), carry, jax.random.split(k, steps))[1]
+        obs, pose = o["obs"], o["state"].pose  # (T, N, D), (T, N, 3)
+        nbrs, obstacle = jax.vmap(lambda ob, x: perceived_points(ob, x, p))(obs, pose)
+        return {"pose": pose, "points": jnp.concatenate([nbrs, obstacle[..., None, :]], -2), "a_rl": o["a_rl"],
+                "scan": obs[..., : p.n_rays], "a_safe": o["action"],
+                "evading": o["finfo"].get("evading", jnp.zeros(pose.shape[:2], bool))}
 
-    o = jax.jit(jax.vmap(one))(keys)  # (E, T, ...)
-    obs, pose = o["obs"], o["state"].pose  # (E, T, N, D), (E, T, N, 3)
-    nbrs, obstacle = jax.vmap(jax.vmap(lambda ob, x: perceived_points(ob, x, p)))(obs, pose)
-    flat = lambda v: np.swapaxes(np.asarray(v), 0, 1).reshape((steps, -1) + np.shape(v)[3:])  # noqa: E731
-    return {"pose": flat(pose), "points": flat(jnp.concatenate([nbrs, obstacle[..., None, :]], -2)),
-            "a_rl": flat(jax.vmap(jax.vmap(act))(obs)), "scan": flat(obs[..., : p.n_rays]),
-            "a_safe": flat(o["action"]), "evading": flat(o["finfo"].get("evading", jnp.zeros(pose.shape[:3], bool)))}
+    o = jax.jit(jax.vmap(one))(keys)  # (E, T, N, ...) each
+    return {k: np.swapaxes(np.asarray(v), 0, 1).reshape((steps, -1) + v.shape[3:]) for k, v in o.items()}
