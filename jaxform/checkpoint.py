@@ -134,7 +134,8 @@ def restore_learner(path: str, sections, fill=None):
 
 def load_actor(run_dir: str, seed: int = 0, checkpoint: int | None = None):
     """(actor params of trained seed `seed`, sections): from the latest full checkpoint, or from the actors
-    saved at iteration `checkpoint` (RUN/policies/<iteration>)."""
+    saved at iteration `checkpoint` (RUN/policies/<iteration>); a run without checkpoints whose actors are
+    saved at one iteration alone loads those."""
     import orbax.checkpoint as ocp
 
     sections = load_sections(run_dir)
@@ -144,12 +145,15 @@ def load_actor(run_dir: str, seed: int = 0, checkpoint: int | None = None):
         raise cfg_mod.ConfigError("seed", f"{run_dir} has {has}, got {seed}")
     if checkpoint is None:
         path = latest_checkpoint(run_dir)
-        if path is None:
-            saved = saved_policies(run_dir)
+        saved = saved_policies(run_dir) if path is None else []
+        if path is None and len(saved) != 1:  # several: which one is the user's choice, not ours
             hint = f"; its actors are saved at iterations {saved}: choose one with --checkpoint" if saved else ""
             raise FileNotFoundError(f"no checkpoint in {run_dir}{hint}")
-        actors = restore_learner(path, sections).actor
-    else:
+        if path is None:  # the actors alone, at one iteration (a copy for deployment, e.g. pretrained/recipe)
+            checkpoint = saved[0]
+        else:
+            actors = restore_learner(path, sections).actor
+    if checkpoint is not None:
         path = os.path.join(policy_dir(run_dir), str(checkpoint))
         if not os.path.isdir(path):
             raise FileNotFoundError(f"no policy saved at iteration {checkpoint} in {run_dir}")

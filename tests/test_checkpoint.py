@@ -2,6 +2,7 @@
 partial restores, a checkpoint from another config, slim copies. The `runs` fixture is in conftest.py."""
 
 import os
+import shutil
 
 import jax
 import jax.numpy as jnp
@@ -210,6 +211,13 @@ def test_a_slim_copy_starts_stage_two_and_evaluates_like_its_run(runs, tmp_path)
     a_slim, _ = checkpoint.load_actor(small, seed=1)
     for x, y in zip(jax.tree.leaves(a_run), jax.tree.leaves(a_slim)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    # without its learner the copy's one saved actors are the agent; with two saved, the user chooses
+    shutil.rmtree(tmp_path / "slim" / "checkpoints")
+    for x, y in zip(jax.tree.leaves(a_run), jax.tree.leaves(checkpoint.load_actor(small, seed=1)[0])):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    shutil.copytree(root / "a" / "policies" / "2", tmp_path / "slim" / "policies" / "2")
+    with pytest.raises(FileNotFoundError, match=r"iterations \[2, 4\]: choose one"):
+        checkpoint.load_actor(small, seed=1)
     # a named iteration: the earliest full checkpoint kept, under its own number; a missing one is an error
     its = sorted(int(d) for d in os.listdir(checkpoint.checkpoint_dir(str(root / "a"))) if d.isdigit())
     early = checkpoint.slim(str(root / "a"), str(tmp_path / "early"), iteration=its[0])
