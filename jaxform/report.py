@@ -240,7 +240,7 @@ def figures(root: str, fig_dir: str) -> list:
     from . import plot
 
     os.makedirs(fig_dir, exist_ok=True)
-    lines = []
+    lines, numbers = [], []
     for stage in records.STAGES:
         runs = [os.path.join(root, f"{a}_{stage}") for a in ("ours", "ours_nofilter")]
         runs = [r for r in runs if glob.glob(os.path.join(r, "metrics_seed*.csv"))]
@@ -251,7 +251,10 @@ def figures(root: str, fig_dir: str) -> list:
         out = plot.plot(runs, os.path.join(fig_dir, f"repro_curves_{stage}.png"))
         lines.append(f"- training curves, {stage} (" + ", ".join(os.path.basename(r) for r in runs) +
                      f"): ![{stage}](figures/{os.path.basename(out)})")
-        lines += ["", f"The {stage} curves in numbers:", "", *curve_table(runs, fractions=(1 / 4, 1 / 2, 1.0)), ""]
+        table = curve_table(runs, fractions=(1 / 4, 1 / 2, 1.0))  # each stage at fractions of its own steps
+        numbers += table if not numbers else table[2:]
+    if numbers:
+        lines += ["", "The curves in numbers, each stage at a quarter, half and all of its steps:", "", *numbers, ""]
     d = agent_dir(root, "ours")
     gifs = sorted(glob.glob(os.path.join(d, "eval", "*.gif"))) if d else []
     shown = []

@@ -79,7 +79,7 @@ def test_report_on_a_fake_run_directory(tmp_path):
     assert "| 25.0% | 20.0 | 0.55 | 0.40 |" in configs and "| 25.0% | - | 0.55 | 0.40 |" in configs and "nan" not in configs
     assert "## Table gener" in text and text.split("## Table gener")[1].split("##")[0].count("not run") == 1
     assert (tmp_path / "docs" / "figures" / "repro_curves_stage1.png").exists()
-    assert "The stage1 curves in numbers" in text  # its one log row: 1 collision in 1 episode
+    assert "The curves in numbers" in text  # its one log row: 1 collision in 1 episode
     assert "| ours_stage1 | 0.00 | 1.00 ± 0.00 | 1.00 ± 0.00 | 100.0 |" in text
     assert "training curves, stage2: _not run_" in text
     (root / "ours_stage2").mkdir()  # a trained copy without its metrics (pretrained/)
