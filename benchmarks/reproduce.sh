@@ -11,7 +11,7 @@
 #
 # SMOKE=1: 200 iterations per stage, 20 episodes per case, into runs/smoke_repro (docs/ untouched).
 # Full budget, SEEDS=3 JOBS=2: ~10-11 h of training on the 2-core AMD EPYC of docs/ (one agent: stage 1
-# in 51 min and stage 2 in 47 min beside other work, stage 3 in 9 min alone), ~4 h on a 2-core
+# in 50 min, stage 2 in 36 min, stage 3 in 14 min: the committed agent's logs), ~4 h on a 2-core
 # Intel Xeon (stage 2 in 31 min), then 3-4 h of evaluation.
 # Stopped at any point, it starts again where it was: finished runs are skipped, interrupted ones resume.
 set -euo pipefail

@@ -136,8 +136,8 @@ train:
   buffer_size: 1000000
   seed: 0
   out: /work/exp/runs
-  name: s3_lr1e4_fp4500
-  init_from: /work/exp/runs/stage2_epyc
+  name: stage3_fresh
+  init_from: /work/exp/runs/stage2_fresh
   eval_episodes: 300
   eval_steps: 500
   eval_stuck_ends: false
