@@ -145,14 +145,14 @@ def load_actor(run_dir: str, seed: int = 0, checkpoint: int | None = None):
         raise cfg_mod.ConfigError("seed", f"{run_dir} has {has}, got {seed}")
     if checkpoint is None:
         path = latest_checkpoint(run_dir)
-        saved = saved_policies(run_dir) if path is None else []
-        if path is None and len(saved) != 1:  # several: which one is the user's choice, not ours
-            hint = f"; its actors are saved at iterations {saved}: choose one with --checkpoint" if saved else ""
-            raise FileNotFoundError(f"no checkpoint in {run_dir}{hint}")
-        if path is None:  # the actors alone, at one iteration (a copy for deployment, e.g. pretrained/recipe)
-            checkpoint = saved[0]
-        else:
+        if path is not None:
             actors = restore_learner(path, sections).actor
+        else:  # the actors alone: at one iteration (a deployment copy, e.g. pretrained/recipe) they are the agent
+            saved = saved_policies(run_dir)
+            if len(saved) != 1:  # several: which one is the user's choice, not ours
+                hint = f"; its actors are saved at iterations {saved}: choose one with --checkpoint" if saved else ""
+                raise FileNotFoundError(f"no checkpoint in {run_dir}{hint}")
+            checkpoint = saved[0]
     if checkpoint is not None:
         path = os.path.join(policy_dir(run_dir), str(checkpoint))
         if not os.path.isdir(path):
