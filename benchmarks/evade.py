@@ -3,6 +3,7 @@ faster than the layer assumes.
 
     python benchmarks/evade.py [--run pretrained/recipe] [--checkpoint ITER] [--episodes 1000]
                                [--agent-seeds 0 1 2] [--cases dynamic static fast] [--name evade]
+                               [--set filter.KEY=VALUE ...]
 
 Each case runs the agent through the certified filter without and with `filter.evade`, on the same
 trials (more_obstacles' 3 and 4 dynamic rows; goal_obstacles' static cylinders, where a moving-return
@@ -28,25 +29,32 @@ KEYS = ("success", "collision", "collision_passive", "collision_active", "timeou
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--run", default="pretrained/recipe")
-    ap.add_argument("--checkpoint", type=int, default=None, help="default: the latest full checkpoint, else the latest actors")
+    ap.add_argument("--checkpoint", type=int, default=None, help="default: as evaluate's (the latest full checkpoint, else the one saved)")
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--agent-seeds", type=int, nargs="+", default=[0], help="trained seeds to evaluate (mean and sd over them)")
     ap.add_argument("--cases", nargs="+", default=["dynamic", "static", "fast"], choices=["dynamic", "static", "fast"])
     ap.add_argument("--name", default="evade", help="benchmarks/results/NAME.json")
+    ap.add_argument("--set", action="append", default=[], metavar="filter.KEY=VALUE",
+                    help="an override of the run's filter section (the evasion's constants), recorded in the file")
     args = ap.parse_args()
+    from jaxform import config as cfg_mod
+
+    try:
+        for text in args.set:
+            if cfg_mod.parse_override(text)[0] != "filter":
+                raise cfg_mod.ConfigError(text.split("=")[0], "only the filter section may be set here")
+        from jaxform.checkpoint import load_sections
+        sections = cfg_mod.load_dict(cfg_mod.to_dict(load_sections(args.run)), args.set)
+    except (FileNotFoundError, cfg_mod.ConfigError) as e:
+        sys.exit(f"error: {e}")
     import jax
     import jax.numpy as jnp
     import numpy as np
 
-    from jaxform import checkpoint
     from jaxform.episodes import case_records, closed_loop_step, episode_keys, episode_start, summarise
     from jaxform.evaluate import policy_and_sections
     from jaxform.protocols import cases
 
-    it = args.checkpoint
-    if it is None and checkpoint.latest_checkpoint(args.run) is None:  # a run of actors alone (pretrained/)
-        it = checkpoint.saved_policies(args.run)[-1]
-    sections = checkpoint.load_sections(args.run)
     p, base = sections["env"], sections["filter"].replace(mode="certified")
     stuck_ends = sections["train"].eval_stuck_ends  # tests end as the paper's (protocols.cases)
     more = cases("more_obstacles", p, args.episodes, 500, stuck_ends)
@@ -70,7 +78,7 @@ def main():
 
     records = []
     for seed in args.agent_seeds:
-        act, _, _ = policy_and_sections(args.run, None, (), it, seed)
+        act, _, _ = policy_and_sections(args.run, None, args.set, args.checkpoint, seed)
         for i, case, label in picks:
             for evade in (False, True):
                 fp = base.replace(evade=evade)
@@ -89,7 +97,7 @@ def main():
                             **{f"{k}_mean": round(float(np.mean([r[k] for r in rs])), 4) for k in ("success", "collision", "stuck")},
                             **{f"{k}_sd": round(float(np.std([r[k] for r in rs])), 4) for k in ("success", "collision")}})
             print(summary[-1])
-    path = write_results(args.name, records, {"summary": summary, "agent": args.run, "checkpoint": it,
+    path = write_results(args.name, records, {"summary": summary, "agent": args.run, "checkpoint": args.checkpoint, "overrides": args.set,
                                             "filter": {k: getattr(base, k) for k in ("solver", "iterations", "newton",
                                                        "horizon", "track_steps", "track_threshold", "obstacle_speed",
                                                        "evade_horizon", "evade_turn_speed")}})

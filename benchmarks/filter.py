@@ -55,9 +55,9 @@ def trained_proposals(noise: float = 0.05):
 
     from jaxform import env
     from jaxform.evaluate import policy_and_sections
-    from jaxform.showcase import PRETRAINED, pretrained_iteration
+    from jaxform.showcase import PRETRAINED
 
-    act, sections, _ = policy_and_sections(PRETRAINED, checkpoint=pretrained_iteration())
+    act, sections, _ = policy_and_sections(PRETRAINED)  # its one saved iteration
     lo, hi = env.action_bounds(sections["env"])
     return lambda obs, key: jnp.clip(act(obs) + noise * (hi - lo) * jax.random.normal(key, (obs.shape[0], 2)), lo, hi)
 

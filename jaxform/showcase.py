@@ -13,14 +13,6 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PRETRAINED = os.path.join(REPO, "pretrained", "recipe")  # the recipe's three stages, seed 0 shown
 
 
-def pretrained_iteration() -> int:
-    """The iteration of the committed agent's actors (pretrained/recipe/policies/<iteration>): read from
-    the directory, so that committing another agent needs no code change."""
-    from .checkpoint import saved_policies
-
-    return saved_policies(PRETRAINED)[-1]
-
-
 def show(run_dir: str, seed: int = 0) -> list[str]:
     """RUN/curves.png and RUN/showcase/pretrained_goal_*.gif; returns their paths (none if pretrained/ is absent)."""
     from . import plot
@@ -28,7 +20,7 @@ def show(run_dir: str, seed: int = 0) -> list[str]:
 
     paths = [plot.plot([run_dir], os.path.join(run_dir, "curves.png"))]
     if os.path.isdir(PRETRAINED):
-        act, sections, _ = policy_and_sections(PRETRAINED, checkpoint=pretrained_iteration())
+        act, sections, _ = policy_and_sections(PRETRAINED)  # its one saved iteration
         fp = sections["filter"].replace(mode="certified")
         paths += render_episodes(os.path.join(run_dir, "showcase"), act, "goal", sections["env"], fp, 1, seed,
                                  sections["train"].eval_steps, 1, stem="pretrained_goal",

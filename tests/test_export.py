@@ -193,8 +193,7 @@ def test_the_committed_agent_loads_and_reaches_targets(tmp_path):
     certified filter it reaches most single-goal targets (its seed 0 recorded over 1,000 trials)."""
     from jaxform import evaluate, showcase
 
-    res = evaluate.evaluate_run(showcase.PRETRAINED, "goal", 40, filter_mode="certified",
-                                checkpoint=showcase.pretrained_iteration(), write=False)
+    res = evaluate.evaluate_run(showcase.PRETRAINED, "goal", 40, filter_mode="certified", write=False)
     assert res["rows"][0]["success"] >= 0.6 and res["rows"][0]["collision"] == 0.0
     (tmp_path / "run").mkdir()
     (tmp_path / "run" / "metrics_seed0.csv").write_text(
