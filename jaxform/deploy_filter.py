@@ -60,24 +60,18 @@ def evade(a, pose, ranges, old_pose, old_ranges, tracked, nbrs, heading, was_eva
     not_neighbour = ~np.any(np.sum(gap * gap, -1) < q["neighbour_skip"] ** 2, axis=1)
     threat = tracked & not_neighbour & moving
     psi = _wrap(ang)
-    v_back = q.get("v_reverse", 0.0)  # filters exported before reversing existed drive forward only
-    back = (v_back > 0) & (np.abs(psi) > 0.5 * np.pi)  # rays behind: driven along in reverse
-    phi = np.where(back, _wrap(psi - np.pi), psi)  # the turn that points the heading (or the back) along each
-    cost = np.abs(_wrap(pose[2] + psi - heading)) if was_evading else np.abs(phi)
+    cost = np.abs(_wrap(pose[2] + psi - heading)) if was_evading else np.abs(psi)
     if not threat.any():  # every margin is infinite: the action is kept, the heading the cheapest turn
         return np.asarray(a, float), False, float(_wrap(pose[2] + psi[int(np.argmin(cost))]))
     dtau = 2.0 * q["dt"]
     tau = np.arange(int(round(q["evade_horizon"] / dtau)) + 1) * dtau  # (M,)
-    # candidate paths (R + 2, M, 2): turn to ray k on an arc, then drive along it (in reverse behind); the
-    # action held; standing
-    turn = np.abs(phi) / q["w_max"]
+    # candidate paths (R + 2, M, 2): turn to ray k on an arc, then drive along it; the action held; standing
+    turn = np.abs(psi) / q["w_max"]
     fan = np.min(np.stack([np.roll(ranges, s) for s in (-2, -1, 0, 1, 2)]), 0)
     free = np.maximum(fan - q["collision_dist"] - q["body_radius"] - q["corner_margin"] - q["other_speed"] * q["dt"], 0.0)
-    speed = np.where(back, v_back, q["v_max"])[:, None]
-    travel = np.minimum(speed * np.maximum(tau[None, :] - turn[:, None], 0.0), free[:, None])  # (R, M)
-    side = np.sign(phi)[:, None, None]
-    arc_v = np.where(back, -q["evade_turn_speed"], q["evade_turn_speed"])[:, None]
-    bend = _arc(arc_v, q["w_max"], np.minimum(tau[None, :], turn[:, None]))  # (R, M, 2)
+    travel = np.minimum(q["v_max"] * np.maximum(tau[None, :] - turn[:, None], 0.0), free[:, None])  # (R, M)
+    side = np.sign(psi)[:, None, None]
+    bend = _arc(q["evade_turn_speed"], q["w_max"], np.minimum(tau[None, :], turn[:, None]))  # (R, M, 2)
     paths = bend * np.concatenate([np.ones_like(side), side], -1) + travel[..., None] * dirs[:, None, :]
     paths = np.concatenate([paths, _arc(a[0], a[1], tau)[None], np.zeros((1, tau.size, 2))], 0)
     # margins (R + 2,): the worst clearance to every threat's reachable disc, less the samples' slack
@@ -87,9 +81,8 @@ def evade(a, pose, ranges, old_pose, old_ranges, tracked, nbrs, heading, was_eva
     margins = worst - (0.5 * (q["v_max"] + q["obstacle_speed"]) * dtau + q["body_radius"] + q["collision_dist"])
     best = np.max(margins[:n])
     k = int(np.argmin(np.where(margins[:n] >= min(best, 0.0), cost, np.inf)))
-    aligned = abs(phi[k]) <= q["w_max"] * q["dt"]
-    v = -(v_back if aligned else q["evade_turn_speed"]) if back[k] else (q["v_max"] if aligned else q["evade_turn_speed"])
-    a_escape = np.array([v, np.clip(phi[k] / q["dt"], -q["w_max"], q["w_max"])])
+    aligned = abs(psi[k]) <= q["w_max"] * q["dt"]
+    a_escape = np.array([q["v_max"] if aligned else q["evade_turn_speed"], np.clip(psi[k] / q["dt"], -q["w_max"], q["w_max"])])
     evading = bool((margins[n] < 0.0) & (best > margins[n]))
     return (a_escape if evading else np.asarray(a, float)), evading, float(_wrap(pose[2] + psi[k]))
 

@@ -84,7 +84,7 @@ def passive_collision(info: dict, action: jax.Array, p: env.EnvParams) -> jax.Ar
     """A collision in which every robot that collided was at rest (v = 0: a robot turning in place does not
     move its disc), i.e. something else moved into it: passive safety does not rule these out."""
     hit = info["collision_wall"] | info["collision_obstacle"] | info["collision_robot"]  # (N,)
-    at_rest = env.clip_action(action, p)[:, 0] == 0.0  # (N,), as the env applies it (reversing moves)
+    at_rest = jnp.clip(action[:, 0], p.v_min, p.v_max) <= 0.0  # (N,), as the env applies it
     return jnp.any(hit) & jnp.all(at_rest | ~hit)
 
 

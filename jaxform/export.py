@@ -30,8 +30,7 @@ def filter_json(c_fp, p, run_fp=None) -> dict:
     evasion needs; run_fp, the run's own filter, beside it."""
     run_fp = c_fp if run_fp is None else run_fp
     evade = c_fp.mode == "certified" and c_fp.evade
-    q = {k: getattr(c_fp, k) for k in EVADE_KEYS} | {"lidar_max": p.lidar_max, "neighbour_skip": p.neighbour_skip,
-                                                 "v_reverse": p.v_reverse}
+    q = {k: getattr(c_fp, k) for k in EVADE_KEYS} | {"lidar_max": p.lidar_max, "neighbour_skip": p.neighbour_skip}
     return {"mode": c_fp.mode, "solver": c_fp.solver, "horizon": c_fp.horizon, "iterations": c_fp.iterations,
             "n_rays": p.n_rays, "run_solver": run_fp.solver, "run_iterations": run_fp.iterations,
             "evade": evade, **({"evade_params": q} if evade else {})}

@@ -35,13 +35,8 @@ def test_step_clips_and_reports(state_factory):
     a = jnp.array([[2.0, -3.0], [-1.0, 0.1], [0.2, 0.3]])
     _, s2, _, _, _, info = step(jax.random.PRNGKey(0), s, a, P3)
     np.testing.assert_array_equal(np.asarray(info["clipped"]), [[True, True], [True, False], [False, False]])
-    # The drive reverses at up to v_reverse (0.75), which only the filter's evasion asks for.
-    np.testing.assert_allclose(np.asarray(s2.prev_action), [[0.75, -0.75], [-0.75, 0.1], [0.2, 0.3]], atol=1e-7)
+    np.testing.assert_allclose(np.asarray(s2.prev_action), [[0.75, -0.75], [0.0, 0.1], [0.2, 0.3]], atol=1e-7)
     np.testing.assert_allclose(np.asarray(s2.pose[0, :2]), np.asarray(s.pose[0, :2]) + [0.075, 0.0], atol=1e-6)
-    np.testing.assert_allclose(np.asarray(s2.pose[1, :2]), np.asarray(s.pose[1, :2]) - 0.075 * np.array(
-        [np.cos(s.pose[1, 2]), np.sin(s.pose[1, 2])]), atol=1e-6)
-    _, s3, _, _, _, _ = step(jax.random.PRNGKey(0), s, a, P3.replace(v_reverse=0.0))  # forward only, as the paper
-    np.testing.assert_allclose(np.asarray(s3.prev_action[1]), [0.0, 0.1], atol=1e-7)
 
 
 def test_observation_columns_by_hand(state_factory):

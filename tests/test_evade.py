@@ -87,45 +87,6 @@ def test_evade_flees_an_approaching_disc_and_leaves_a_free_robot_alone():
     np.testing.assert_array_equal(np.asarray(out), np.asarray(a))
 
 
-def test_reverse_candidates_follow_the_unicycle():
-    """Rays behind are driven along in reverse after a turn of at most 90 degrees: ray 25 (-135 degrees)
-    backs on an arc, turning left 45 degrees, then straight at v_back; ray 20 backs at once; ray 10 (90
-    degrees) still drives forward. Against the unicycle integrated in fine Euler steps (nothing near)."""
-    p = FilterParams(mode="certified", evade=True)
-    tau = jnp.arange(16) * 0.2
-    paths = np.asarray(candidate_paths(jnp.zeros(2), jnp.full((R,), LIDAR_MAX), tau, p, v_back=0.5))
-
-    def integrate(controls, t_end, h=1e-4):  # controls: [(until, v, w)], from the origin, heading 0
-        x = np.zeros(3)
-        out, t = [], 0.0
-        for target in np.asarray(tau):
-            while t < target - 1e-9:
-                v, w = next((v, w) for until, v, w in controls if t < until)
-                x += h * np.array([v * np.cos(x[2]), v * np.sin(x[2]), w])
-                t += h
-            out.append(x[:2].copy())
-        return np.array(out)
-
-    turn = (np.pi / 4) / p.w_max
-    np.testing.assert_allclose(paths[25], integrate([(turn, -p.evade_turn_speed, p.w_max), (9, -0.5, 0.0)], 3), atol=2e-3)
-    np.testing.assert_allclose(paths[20], integrate([(9, -0.5, 0.0)], 3), atol=2e-3)
-    np.testing.assert_allclose(paths[10], integrate([((np.pi / 2) / p.w_max, p.evade_turn_speed, p.w_max),
-                                                     (9, p.v_max, 0.0)], 3), atol=2e-3)
-
-
-def test_a_threat_ahead_is_escaped_in_reverse_and_forward_only_turns():
-    """A disc closing from dead ahead on a standing robot: with reverse it backs straight away at once;
-    forward only (v_back = 0, the paper's controls) it must first turn about on an arc."""
-    p = FilterParams(mode="certified", evade=True)
-    pose = jnp.array([0.0, 0.0, 0.0])
-    old, new = ranges_at(pose, [1.45, 0.0], [0.2]), ranges_at(pose, [1.3, 0.0], [0.2])
-    mask = jnp.ones((R,), bool)
-    out, evading, _, heading = evade(jnp.zeros(2), pose, new, pose, old, True, mask, 0.0, False, p, LIDAR_MAX, 0.75)
-    assert bool(evading) and np.allclose(np.asarray(out), [-0.75, 0.0]) and abs(float(heading)) == pytest.approx(np.pi)
-    out, evading, _, _ = evade(jnp.zeros(2), pose, new, pose, old, True, mask, 0.0, False, p, LIDAR_MAX, 0.0)
-    assert bool(evading) and float(out[0]) == pytest.approx(p.evade_turn_speed) and abs(float(out[1])) == pytest.approx(p.w_max)
-
-
 def test_memory_shifts_the_scans_and_resets_ended_episodes():
     s = config.load_dict({"filter": {"mode": "certified", "evade": True, "track_steps": 3}})
     p, fp = s["env"], s["filter"]

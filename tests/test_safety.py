@@ -18,14 +18,13 @@ MIXED = dict(n_static_min=4, n_static_max=6, static_kinds=("cylinder", "box", "w
 
 
 def test_bound_is_below_the_exact_clearance():
-    """With nothing moving, the bound plus the moving-body allowance never exceeds the truth, driving
-    forward or in reverse (which the evasion uses)."""
+    """With nothing moving, the bound plus the moving-body allowance never exceeds the truth."""
     p = env.EnvParams(n_robots=5, n_dynamic_min=2, n_dynamic_max=2, **MIXED)
     states = jax.jit(jax.vmap(reset_state, (0, None)), static_argnums=1)(jax.random.split(jax.random.PRNGKey(0), 300), p)
     # Drive each layout's robots to random nearby places so some sit close to things.
     jitter = jax.random.uniform(jax.random.PRNGKey(1), states.pose.shape, minval=-0.5, maxval=0.5)
     states = states.replace(pose=states.pose + jitter * jnp.array([1.0, 1.0, 6.0]))
-    v = jax.random.uniform(jax.random.PRNGKey(2), states.pose.shape[:2], minval=-0.75, maxval=0.75)
+    v = jax.random.uniform(jax.random.PRNGKey(2), states.pose.shape[:2], maxval=0.75)
 
     def check(s, v):
         ranges = scan(s, p)  # (N, R)
@@ -75,26 +74,12 @@ def test_bound_holds_for_a_cylinder_between_two_rays():
     off2 = centre[:, None] ** 2 - along**2
     hit = (along > 0) & (off2 < radius[:, None] ** 2)
     ranges = np.where(hit, along - np.sqrt(np.maximum(radius[:, None] ** 2 - off2, 0.0)), 3.5).astype(np.float32)
-    v = rng.uniform(-fp.v_max, fp.v_max, k)  # forward and in reverse
+    v = rng.uniform(0.0, fp.v_max, k)
     bound = np.asarray(jax.jit(jax.vmap(lambda r, vi: clearance_bound(r, vi, fp)))(ranges, v.astype(np.float32)))
     truth = np.hypot(c[:, 0] - v * fp.dt, c[:, 1]) - radius  # after moving v dt along +x, nothing else moving
     assert np.all(bound + fp.other_speed * fp.dt <= truth + 1e-5)
     close = truth < 0.5
     assert np.median((truth - bound - fp.other_speed * fp.dt)[close]) < 0.06  # and it is tight near bodies
-
-
-def test_reversing_is_checked_against_the_returns_behind():
-    """Reversing is driving forward with the scan turned half about: the bound is the same, exactly. A
-    body 0.33 m behind blocks full-speed reverse, not full speed ahead; half-speed reverse keeps 0.15 m."""
-    rng = np.random.default_rng(3)
-    ranges = jnp.asarray(rng.uniform(0.15, 3.5, (64, 40)), jnp.float32)
-    v = jnp.asarray(rng.uniform(0.0, 0.75, 64), jnp.float32)
-    bound = jax.vmap(lambda r, vi: clearance_bound(r, vi, FP))
-    np.testing.assert_allclose(bound(ranges, -v), bound(jnp.roll(ranges, 20, axis=1), v), atol=1e-6)
-    behind = jnp.full((40,), 3.5).at[20].set(0.33)
-    assert float(clearance_bound(behind, 0.75, FP)) >= FP.collision_dist > float(clearance_bound(behind, -0.75, FP))
-    a, k = certify(jnp.array([-0.75, 0.2]), behind, FP)
-    assert int(k) == 1 and np.allclose(np.asarray(a), [-0.375, 0.2])
 
 
 def test_fallbacks_never_move_the_centre():

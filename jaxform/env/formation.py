@@ -39,15 +39,12 @@ def unicycle(pose: jax.Array, action: jax.Array, dt: float) -> jax.Array:
 
 
 def action_bounds(p: EnvParams):
-    """(lo, hi), each (2,): the policy's control box [v_min, v_max] x [-w_max, w_max]."""
+    """(lo, hi), each (2,): the control box [v_min, v_max] x [-w_max, w_max]."""
     return jnp.array([p.v_min, -p.w_max]), jnp.array([p.v_max, p.w_max])
 
 
 def clip_action(action: jax.Array, p: EnvParams) -> jax.Array:
-    """What the drive applies: the policy's box, widened to reverse at up to v_reverse (which only the
-    safety filter's evasion asks for)."""
-    lo, hi = action_bounds(p)
-    return jnp.clip(action, lo.at[0].set(jnp.minimum(p.v_min, -p.v_reverse)), hi)
+    return jnp.clip(action, *action_bounds(p))
 
 
 def clearances(state: EnvState, p: EnvParams) -> dict:

@@ -39,11 +39,8 @@ class EnvParams:
     arena_half: float = 5.0  # walls at +-arena_half
     goal_half: float = 3.5  # targets drawn in [-goal_half, goal_half]^2
     state_box: float = 4.65  # safety-filter x, y box
-    v_min: float = 0.0  # the policy's controls: [v_min, v_max] x [-w_max, w_max] (paper)
+    v_min: float = 0.0
     v_max: float = 0.75
-    # Not in the paper: the drive also reverses at up to v_reverse. The policy never asks for it; only the
-    # certified filter's evasion of moving obstacles does (safety/evade.py). 0: forward only.
-    v_reverse: float = 0.75
     w_max: float = 0.75
     lidar_min: float = 0.12
     lidar_max: float = 3.5
@@ -157,7 +154,6 @@ def check_env_params(p: EnvParams, prefix: str = "env.") -> EnvParams:
     req(p.n_robots <= 49, "n_robots", "at most 49 robots fit the random start grid")
     req(p.state_box < p.arena_half - p.collision_dist, "state_box", "the state box must keep robots off the walls")
     req(p.v_min <= p.v_max, "v_min", "must not exceed v_max")
-    req(0 <= p.v_reverse <= p.v_max, "v_reverse", "must be in [0, v_max] (the evasion's margins bound speeds by v_max)")
     req(0 <= p.lidar_min < p.lidar_max, "lidar_min", "must satisfy 0 <= lidar_min < lidar_max")
     req(p.lidar_min <= p.collision_dist, "lidar_min", "the lidar must see bodies at the collision distance")
     req(p.cylinder_r_min <= p.cylinder_r_max, "cylinder_r_max", "must be at least cylinder_r_min")

@@ -9,9 +9,8 @@ The bound, for one robot (proof and assumptions in docs/safety.md):
 - a disc centre x in the sector of ray j (half-angle D/2 = pi/R) lies outside the rho-capsule around
   ray j's free segment [p, hit), so it is at least b_j from p: the larger of min(r_j, rho / sin(D/2))
   (the capsule's sides) and the far crossing of the sector's edge with the rho-disc around the hit;
-- after moving delta = |v| dt along the heading (v < 0: against it, with bearings psi measured from the
-  heading + pi), |x - p'| >= min over s >= b_j and bearings in the sector of
-  sqrt(s^2 - 2 s delta cos(psi) + delta^2);
+- after moving delta = v dt along the heading, |x - p'| >= min over s >= b_j and bearings in the
+  sector of sqrt(s^2 - 2 s delta cos(psi) + delta^2);
 - other bodies move at most other_speed * dt during the step.
 So clearance(p') >= min_j |x - p'| - rho - corner_margin - other_speed dt.
 """
@@ -26,7 +25,7 @@ from .params import FilterParams
 
 
 def clearance_bound(ranges: jax.Array, v: jax.Array, p: FilterParams) -> jax.Array:
-    """Lower bound on the clearance after driving at speed v for one step (v < 0 reverses); ranges (R,)."""
+    """Lower bound on the clearance after driving at speed v (>= 0) for one step; ranges (R,)."""
     n_rays = ranges.shape[0]
     half = jnp.pi / n_rays  # half the angle between rays
     reach = p.body_radius / jnp.sin(half)  # a rho-disc closer than this cannot hide between two rays
@@ -36,10 +35,9 @@ def clearance_bound(ranges: jax.Array, v: jax.Array, p: FilterParams) -> jax.Arr
     cap = jnp.where(across < p.body_radius,
                     ranges * jnp.cos(half) + jnp.sqrt(jnp.maximum(p.body_radius**2 - across**2, 0.0)), 0.0)
     b = jnp.where(ranges <= p.lidar_min, 0.0, jnp.maximum(jnp.minimum(ranges, reach), cap))  # (R,)
-    # Each ray's bearing from the direction of motion: the heading, or behind it when reversing.
-    bearing = jnp.abs(wrap_angle(jnp.arange(n_rays) * (2.0 * half) + jnp.where(v < 0, jnp.pi, 0.0)))
+    bearing = jnp.abs(wrap_angle(jnp.arange(n_rays) * (2.0 * half)))
     c = jnp.cos(jnp.clip(bearing - half, 0.0, jnp.pi))  # largest cos(psi) over each ray's sector
-    delta = jnp.abs(v) * p.dt
+    delta = jnp.maximum(v, 0.0) * p.dt
     s = jnp.maximum(b, delta * c)  # the closest admissible distance from p in the sector
     d = jnp.sqrt(jnp.maximum(s * s - 2.0 * s * delta * c + delta * delta, 0.0))
     return jnp.min(d) - p.body_radius - p.corner_margin - p.other_speed * p.dt

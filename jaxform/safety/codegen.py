@@ -87,14 +87,12 @@ def _clearance_bound(ranges, v, p: FilterParams, n_rays: int):
     """certify.clearance_bound for one speed v."""
     half = math.pi / n_rays
     reach = p.body_radius / math.sin(half)
-    delta = ca.fabs(v) * p.dt
-    cosines = []
-    for behind in (0.0, np.pi):  # bearings from the heading, and from behind it when reversing
-        bearing = np.abs(np.pi - np.mod(np.pi - np.arange(n_rays) * 2.0 * half - behind, 2.0 * np.pi))
-        cosines.append(np.cos(np.clip(bearing - half, 0.0, np.pi)))
+    delta = ca.fmax(v, 0.0) * p.dt
+    bearing = np.abs(np.pi - np.mod(np.pi - np.arange(n_rays) * 2.0 * half, 2.0 * np.pi))
+    cosines = np.cos(np.clip(bearing - half, 0.0, np.pi))
     lowest = None
     for j in range(n_rays):
-        r, c = ranges[j], ca.if_else(v < 0, float(cosines[1][j]), float(cosines[0][j]))
+        r, c = ranges[j], float(cosines[j])
         across = r * math.sin(half)
         cap = ca.if_else(across < p.body_radius,
                          r * math.cos(half) + ca.sqrt(ca.fmax(p.body_radius ** 2 - across ** 2, 0.0)), 0.0)

@@ -13,9 +13,6 @@ drive into a robot that stands. This layer runs before it, in the certified mode
 3. escape: candidate headings are the lidar's ray bearings; a candidate turns to its ray at w_max on an arc
    at evade_turn_speed (turning in place for 3 s is what the stuck rule ends episodes on), then drives at
    v_max along it, no farther than the nearest return within two rays less the certified check's margins.
-   A ray behind the robot (more than 90 degrees off its heading) is driven along in reverse at the env's
-   v_reverse, after turning its back to it: no escape needs more than a quarter turn, 2.1 s at w_max,
-   where facing about takes 4.2 s (the policy never reverses, as in the paper; v_reverse = 0: forward only).
    Its margin is the smallest clearance to every threat's reachable disc over `evade_horizon` seconds,
    sampled every 2 dt and made conservative for the samples' gap and the body-disc radius. When holding
    the proposed action (after the certified check: a blocked drive is a stand) has a negative margin, the
@@ -62,33 +59,21 @@ def path_margins(x, tau, hits, threat, p: FilterParams) -> jax.Array:
     return worst - slack
 
 
-def ray_turns(n_rays: int, v_back):
-    """Per ray (R,): its bearing psi, whether it is driven along in reverse (v_back > 0 and more than 90
-    degrees off the heading), and the turn phi that points the heading (or the back) along it."""
-    psi = wrap_angle(jnp.arange(n_rays) * (2.0 * jnp.pi / n_rays))
-    back = (v_back > 0) & (jnp.abs(psi) > 0.5 * jnp.pi)
-    return psi, back, jnp.where(back, wrap_angle(psi - jnp.pi), psi)
-
-
-def candidate_paths(a, ranges, tau, p: FilterParams, v_back=0.0) -> jax.Array:
+def candidate_paths(a, ranges, tau, p: FilterParams) -> jax.Array:
     """(R + 2, M, 2) robot-frame paths: for each ray k, turn to it at w_max on an arc at evade_turn_speed (a
     robot turning in place for 3 s would count as stuck), then drive along it at v_max no farther than its
-    free range, or in reverse at v_back for rays behind (ray_turns); then the action `a` held over the
-    horizon (an arc); then standing."""
+    free range; then the action `a` held over the horizon (an arc); then standing."""
     n_rays = ranges.shape[0]
     ang = jnp.arange(n_rays) * (2.0 * jnp.pi / n_rays)
     dirs = jnp.stack([jnp.cos(ang), jnp.sin(ang)], -1)  # (R, 2)
-    _, back, phi = ray_turns(n_rays, v_back)
-    turn = jnp.abs(phi) / p.w_max  # (R,)
+    turn = jnp.abs(wrap_angle(ang)) / p.w_max  # (R,)
     # The free length along ray k: the nearest return within two rays of it, less what the certified
     # check keeps (collision distance, body disc, corners, another body's step), so that it lets it pass.
     fan = jnp.min(jnp.stack([jnp.roll(ranges, s) for s in (-2, -1, 0, 1, 2)]), 0)
     free = jnp.maximum(fan - p.collision_dist - p.body_radius - p.corner_margin - p.other_speed * p.dt, 0.0)  # (R,)
-    speed = jnp.where(back, v_back, p.v_max)  # (R,)
-    travel = jnp.minimum(speed[:, None] * jnp.maximum(tau[None, :] - turn[:, None], 0.0), free[:, None])  # (R, M)
-    side = jnp.sign(phi)[:, None, None]  # (R, 1, 1) left or right
-    arc_speed = jnp.where(back, -p.evade_turn_speed, p.evade_turn_speed)  # (R,) backing while the back turns to it
-    bend = jax.vmap(lambda t, v: arc_points(v, p.w_max, jnp.minimum(tau, t)))(turn, arc_speed)  # (R, M, 2)
+    travel = jnp.minimum(p.v_max * jnp.maximum(tau[None, :] - turn[:, None], 0.0), free[:, None])  # (R, M)
+    side = jnp.sign(wrap_angle(ang))[:, None, None]  # (R, 1, 1) left or right
+    bend = jax.vmap(lambda t: arc_points(p.evade_turn_speed, p.w_max, jnp.minimum(tau, t)))(turn)  # (R, M, 2)
     rays = bend * jnp.concatenate([jnp.ones_like(side), side], -1) + travel[..., None] * dirs[:, None, :]
     hold = arc_points(a[0], a[1], tau)  # (M, 2)
     return jnp.concatenate([rays, hold[None], jnp.zeros((1,) + hold.shape, hold.dtype)], 0)
@@ -103,12 +88,12 @@ def arc_points(v, w, tau) -> jax.Array:
 
 
 def evade(a, pose, ranges, old_pose, old_ranges, tracked, not_neighbour, heading, was_evading, p: FilterParams,
-          lidar_max: float, v_back=0.0):
+          lidar_max: float):
     """One robot's action after the evasion layer: a (2,) unchanged unless holding it would let a moving
     return's reachable disc within the collision distance over the horizon; then a safe escape (see the
     module's docstring), if one beats holding `a`. `heading` is the world heading of the escape taken last
     step, kept while `was_evading` so that the robot does not dither between a left and a right escape.
-    v_back: the drive's reverse speed limit (env.v_reverse). Returns (action (2,), evading (bool), threats (R,) bool, escape heading (world))."""
+    Returns (action (2,), evading (bool), threats (R,) bool, escape heading (world))."""
     threat = tracked & not_neighbour & moving_returns(pose, ranges, old_pose, old_ranges, lidar_max,
                                                       p.track_threshold)
     n_rays = ranges.shape[0]
@@ -116,18 +101,16 @@ def evade(a, pose, ranges, old_pose, old_ranges, tracked, not_neighbour, heading
     hits = ranges[:, None] * jnp.stack([jnp.cos(ang), jnp.sin(ang)], -1)  # (R, 2) robot frame
     dtau = 2.0 * p.dt
     tau = jnp.arange(int(round(p.evade_horizon / dtau)) + 1) * dtau  # (M,)
-    margins = path_margins(candidate_paths(a, ranges, tau, p, v_back), tau, hits, threat, p)  # (R + 2,)
-    psi, back, phi = ray_turns(n_rays, v_back)
+    margins = path_margins(candidate_paths(a, ranges, tau, p), tau, hits, threat, p)  # (R + 2,)
+    psi = wrap_angle(ang)
     # Of the safe candidates (margin >= 0) the one nearest the escape already under way, else the smallest
     # turn, which keeps the robot on its way (and turning is slow at w_max); with none safe, the largest margin.
     best = jnp.max(margins[:n_rays])
-    turn = jnp.where(was_evading, jnp.abs(wrap_angle(pose[2] + psi - heading)), jnp.abs(phi))
+    turn = jnp.where(was_evading, jnp.abs(wrap_angle(pose[2] + psi - heading)), jnp.abs(psi))
     k = jnp.argmin(jnp.where(margins[:n_rays] >= jnp.minimum(best, 0.0), turn, jnp.inf))
-    w = jnp.clip(phi[k] / p.dt, -p.w_max, p.w_max)
-    aligned = jnp.abs(phi[k]) <= p.w_max * p.dt
-    v = jnp.where(aligned, jnp.where(back[k], -v_back, p.v_max),
-                  jnp.where(back[k], -p.evade_turn_speed, p.evade_turn_speed))
-    a_escape = jnp.stack([v, w]).astype(a.dtype)
+    w = jnp.clip(psi[k] / p.dt, -p.w_max, p.w_max)
+    aligned = jnp.abs(psi[k]) <= p.w_max * p.dt
+    a_escape = jnp.stack([jnp.where(aligned, p.v_max, p.evade_turn_speed), w]).astype(a.dtype)
     evading = (margins[n_rays] < 0.0) & (best > margins[n_rays])
     return jnp.where(evading, a_escape, a), evading, threat, wrap_angle(pose[2] + psi[k])
 

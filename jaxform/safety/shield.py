@@ -73,7 +73,7 @@ def filter_actions(fp: FilterParams, p: EnvParams, pose, obs, a_rl, mem: dict):
             # judges the evasion's.
             a_safe = jax.vmap(lambda a, r: certify(a, r, fp)[0])(a_safe, ranges)
             a_safe, evading, threats, escape = jax.vmap(
-                lambda a, x, r, ox, orr, ok, nn, h, e: evade(a, x, r, ox, orr, ok, nn, h, e, fp, p.lidar_max, p.v_reverse))(
+                lambda a, x, r, ox, orr, ok, nn, h, e: evade(a, x, r, ox, orr, ok, nn, h, e, fp, p.lidar_max))(
                     a_safe, pose, ranges, mem["poses"][:, 0], mem["ranges"][:, 0], mem["age"] >= fp.track_steps, others,
                     mem["escape"], mem["evading"])
             info = {**info, "evading": evading, "threats": jnp.sum(threats, -1)}
