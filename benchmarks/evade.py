@@ -2,13 +2,14 @@
 faster than the layer assumes.
 
     python benchmarks/evade.py [--run pretrained/recipe] [--checkpoint ITER] [--episodes 1000]
-                               [--agent-seeds 0 1 2] [--cases dynamic static fast] [--name evade]
+                               [--agent-seeds 0 1 2] [--cases dynamic static fast chase] [--name evade]
                                [--set filter.KEY=VALUE ...]
 
 Each case runs the agent through the certified filter without and with `filter.evade`, on the same
 trials (more_obstacles' 3 and 4 dynamic rows; goal_obstacles' static cylinders, where a moving-return
 false alarm would cost success; the 4 dynamic row with obstacles at up to 1.2 m/s, beyond the assumed
-0.3 m/s and faster than the robots). Collisions are counted at rest (the robots that collided stood:
+0.3 m/s and faster than the robots; the same row with obstacles that chase the nearest robot (env.dynamic_chase)
+at up to 0.3 m/s, within the assumed speed, and at 1.2 m/s, beyond it). Collisions are counted at rest (the robots that collided stood:
 passive) and moving; `finite` says every applied action was finite and within the robot's bounds.
 """
 
@@ -32,7 +33,8 @@ def main():
     ap.add_argument("--checkpoint", type=int, default=None, help="default: as evaluate's (the latest full checkpoint, else the one saved)")
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--agent-seeds", type=int, nargs="+", default=[0], help="trained seeds to evaluate (mean and sd over them)")
-    ap.add_argument("--cases", nargs="+", default=["dynamic", "static", "fast"], choices=["dynamic", "static", "fast"])
+    ap.add_argument("--cases", nargs="+", default=["dynamic", "static", "fast", "chase"],
+                    choices=["dynamic", "static", "fast", "chase"])
     ap.add_argument("--name", default="evade", help="benchmarks/results/NAME.json")
     ap.add_argument("--set", action="append", default=[], metavar="filter.KEY=VALUE",
                     help="an override of the run's filter section (the evasion's constants), recorded in the file")
@@ -64,6 +66,11 @@ def main():
     if "fast" in args.cases:
         fast = more[-1].params.replace(dynamic_speed_max=1.2)
         picks.append((len(more) - 1, more[-1].__class__(more[-1].label, fast, args.episodes, 500), "4 dynamic at 1.2 m/s"))
+    if "chase" in args.cases:
+        for speed in (0.3, 1.2):
+            chase = more[-1].params.replace(dynamic_speed_max=speed, dynamic_chase=True)
+            picks.append((len(more) - 1, more[-1].__class__(more[-1].label, chase, args.episodes, 500),
+                          f"4 dynamic chasing at {speed} m/s"))
 
     def actions_ok(case, fp, n=64):  # every applied action finite and within bounds, over n episodes
         step = closed_loop_step(act, case.params, fp)
@@ -85,7 +92,7 @@ def main():
                 t0 = time.perf_counter()
                 row = summarise(case, case_records(act, case, fp, 0, i))
                 rec = {"case": label, "agent_seed": seed, "evade": evade, "episodes": case.episodes,
-                       **{k: round(row[k], 4) for k in KEYS}, "finite": actions_ok(case, fp) if "1.2" in label else None,
+                       **{k: round(row[k], 4) for k in KEYS}, "finite": actions_ok(case, fp) if "1.2" in label or "chasing" in label else None,
                        "wall_s": round(time.perf_counter() - t0, 1)}
                 records.append(rec)
                 print(rec, flush=True)

@@ -196,6 +196,21 @@ def test_dynamic_obstacles_bounce_off_walls(state_factory):
     assert float(s2.obstacles.dyn_pos[0, 0]) <= 4.8 + 1e-6
 
 
+def test_chasing_obstacles_head_for_the_nearest_robot_at_their_speed(state_factory):
+    """env.dynamic_chase (the adversary of benchmarks/evade.py): the obstacle at (3, 2) moving at 1.2 m/s
+    turns toward the nearest robot, robot 0 at (0, 0.577), keeping its speed; without it, it goes on."""
+    pose = tri(1.0)
+    s = state_factory(P3, pose, dynamic=[(3.0, 2.0, 0.2, 0.0, -1.2)])
+    a = jnp.full((3, 2), 0.2, jnp.float32)
+    _, s2, *_ = step(jax.random.PRNGKey(0), s, a, P3.replace(dynamic_chase=True))
+    aim = pose[0, :2] - np.array([3.0, 2.0])
+    want = 1.2 * aim / np.linalg.norm(aim)
+    np.testing.assert_allclose(np.asarray(s2.obstacles.dyn_vel[0]), want, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(s2.obstacles.dyn_pos[0]), [3.0, 2.0] + 0.1 * want, atol=1e-5)
+    _, s3, *_ = step(jax.random.PRNGKey(0), s, a, P3)
+    np.testing.assert_allclose(np.asarray(s3.obstacles.dyn_vel[0]), [0.0, -1.2], atol=1e-6)
+
+
 def test_finite_for_degenerate_states(state_factory):
     pose = np.zeros((3, 3))  # all robots coincident, at the target, inside a cylinder
     s = state_factory(P3, pose, target=(0.0, 0.0), circles=[(0.0, 0.0, 0.2)])

@@ -137,7 +137,7 @@ def _transition(u: Draws, state: EnvState, action: jax.Array, params: EnvParams,
     pose = unicycle(state.pose, applied, p.dt)
     moved = safe_norm(pose[:, :2] - state.pose[:, :2])
     s = state.replace(
-        pose=pose, prev_action=applied, obstacles=scenarios.move_dynamic(state.obstacles, p),
+        pose=pose, prev_action=applied, obstacles=scenarios.move_dynamic(state.obstacles, p, state.pose[:, :2]),
         step=state.step + 1, target_step=state.target_step + 1,
         stuck=jnp.where(moved < p.stuck_dist, state.stuck + 1, 0))
 

@@ -72,6 +72,9 @@ class EnvParams:
     dynamic_r_min: float = 0.15
     dynamic_r_max: float = 0.25
     dynamic_speed_max: float = 0.3
+    # Adversarial, not in the paper: each dynamic obstacle heads for the nearest robot at its own speed
+    # (pure pursuit), to test the safety filter beyond its assumptions (benchmarks/evade.py).
+    dynamic_chase: bool = static(False)
     passage: float = 0.6  # free gap kept between obstacles at reset
 
     # --- scenario selection (-1 = draw at random) ---

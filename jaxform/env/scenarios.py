@@ -296,9 +296,17 @@ def sample_obstacles(u: Draws, p: EnvParams, robots_xy, targets, d_ref) -> Obsta
     )
 
 
-def move_dynamic(obs: Obstacles, p: EnvParams) -> Obstacles:
-    """Constant-velocity step; bounce elastically off the arena walls."""
-    pos = obs.dyn_pos + obs.dyn_vel * p.dt
+def move_dynamic(obs: Obstacles, p: EnvParams, robots_xy: jax.Array) -> Obstacles:
+    """Constant-velocity step; bounce elastically off the arena walls. With `dynamic_chase` each obstacle
+    first turns its velocity, at the same speed, toward the nearest of robots_xy (N, 2)."""
+    vel = obs.dyn_vel
+    if p.dynamic_chase:
+        gap = robots_xy[None, :, :] - obs.dyn_pos[:, None, :]  # (M, N, 2)
+        dist = safe_norm(gap)  # (M, N)
+        aim = jnp.take_along_axis(gap, jnp.argmin(dist, 1)[:, None, None], 1)[:, 0]  # (M, 2)
+        vel = safe_norm(vel)[:, None] * aim / jnp.maximum(safe_norm(aim), 1e-6)[:, None]
+        obs = obs.replace(dyn_vel=vel)
+    pos = obs.dyn_pos + vel * p.dt
     lim = p.arena_half - obs.dyn_r[:, None]  # (M, 1)
     out = jnp.abs(pos) > lim
     vel = jnp.where(out, -obs.dyn_vel, obs.dyn_vel)
