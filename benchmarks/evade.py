@@ -60,17 +60,20 @@ def main():
     p, base = sections["env"], sections["filter"].replace(mode="certified")
     stuck_ends = sections["train"].eval_stuck_ends  # tests end as the paper's (protocols.cases)
     more = cases("more_obstacles", p, args.episodes, 500, stuck_ends)
-    picks = [(i, c, c.label) for i, c in enumerate(more) if "dynamic" in c.label] if "dynamic" in args.cases else []
+    # (case index for the trials' keys, case, label, check every action): the adversaries are the 4 dynamic
+    # row (more[-1], the same trials) with its obstacles changed
+    picks = [(i, c, c.label, False) for i, c in enumerate(more) if "dynamic" in c.label] if "dynamic" in args.cases else []
     if "static" in args.cases:
-        picks.append((0, cases("goal_obstacles", p, args.episodes, 500, stuck_ends)[0], "static cylinders"))
+        picks.append((0, cases("goal_obstacles", p, args.episodes, 500, stuck_ends)[0], "static cylinders", False))
+
+    def adversary(label, **obstacles):
+        case = more[-1].__class__(more[-1].label, more[-1].params.replace(**obstacles), args.episodes, 500)
+        return len(more) - 1, case, label, True
+
     if "fast" in args.cases:
-        fast = more[-1].params.replace(dynamic_speed_max=1.2)
-        picks.append((len(more) - 1, more[-1].__class__(more[-1].label, fast, args.episodes, 500), "4 dynamic at 1.2 m/s"))
+        picks.append(adversary("4 dynamic at 1.2 m/s", dynamic_speed_max=1.2))
     if "chase" in args.cases:
-        for speed in (0.3, 1.2):
-            chase = more[-1].params.replace(dynamic_speed_max=speed, dynamic_chase=True)
-            picks.append((len(more) - 1, more[-1].__class__(more[-1].label, chase, args.episodes, 500),
-                          f"4 dynamic chasing at {speed} m/s"))
+        picks += [adversary(f"4 dynamic chasing at {s} m/s", dynamic_speed_max=s, dynamic_chase=True) for s in (0.3, 1.2)]
 
     def actions_ok(case, fp, n=64):  # every applied action finite and within bounds, over n episodes
         step = closed_loop_step(act, case.params, fp)
@@ -86,18 +89,18 @@ def main():
     records = []
     for seed in args.agent_seeds:
         act, _, _ = policy_and_sections(args.run, None, args.set, args.checkpoint, seed)
-        for i, case, label in picks:
+        for i, case, label, adversarial in picks:
             for evade in (False, True):
                 fp = base.replace(evade=evade)
                 t0 = time.perf_counter()
                 row = summarise(case, case_records(act, case, fp, 0, i))
                 rec = {"case": label, "agent_seed": seed, "evade": evade, "episodes": case.episodes,
-                       **{k: round(row[k], 4) for k in KEYS}, "finite": actions_ok(case, fp) if "1.2" in label or "chasing" in label else None,
+                       **{k: round(row[k], 4) for k in KEYS}, "finite": actions_ok(case, fp) if adversarial else None,
                        "wall_s": round(time.perf_counter() - t0, 1)}
                 records.append(rec)
                 print(rec, flush=True)
     summary = []
-    for _, _, label in picks:
+    for _, _, label, _ in picks:
         for evade in (False, True):
             rs = [r for r in records if r["case"] == label and r["evade"] == evade]
             summary.append({"case": label, "evade": evade, "seeds": len(rs),

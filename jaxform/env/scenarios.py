@@ -305,10 +305,9 @@ def move_dynamic(obs: Obstacles, p: EnvParams, robots_xy: jax.Array) -> Obstacle
         dist = safe_norm(gap)  # (M, N)
         aim = jnp.take_along_axis(gap, jnp.argmin(dist, 1)[:, None, None], 1)[:, 0]  # (M, 2)
         vel = safe_norm(vel)[:, None] * aim / jnp.maximum(safe_norm(aim), 1e-6)[:, None]
-        obs = obs.replace(dyn_vel=vel)
     pos = obs.dyn_pos + vel * p.dt
     lim = p.arena_half - obs.dyn_r[:, None]  # (M, 1)
     out = jnp.abs(pos) > lim
-    vel = jnp.where(out, -obs.dyn_vel, obs.dyn_vel)
+    vel = jnp.where(out, -vel, vel)
     pos = jnp.clip(pos, -lim, lim)
     return obs.replace(dyn_pos=pos, dyn_vel=vel)
