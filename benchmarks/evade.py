@@ -16,6 +16,7 @@ passive) and moving; `finite` says every applied action was finite and within th
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
@@ -60,14 +61,14 @@ def main():
     p, base = sections["env"], sections["filter"].replace(mode="certified")
     stuck_ends = sections["train"].eval_stuck_ends  # tests end as the paper's (protocols.cases)
     more = cases("more_obstacles", p, args.episodes, 500, stuck_ends)
-    # (case index for the trials' keys, case, label, check every action): the adversaries are the 4 dynamic
-    # row (more[-1], the same trials) with its obstacles changed
+    # (case index for the trials' keys, case, label, check every action): each adversary is the 4-dynamic
+    # case (more[-1]: the same trials) with its obstacles' motion changed
     picks = [(i, c, c.label, False) for i, c in enumerate(more) if "dynamic" in c.label] if "dynamic" in args.cases else []
     if "static" in args.cases:
         picks.append((0, cases("goal_obstacles", p, args.episodes, 500, stuck_ends)[0], "static cylinders", False))
 
     def adversary(label, **obstacles):
-        case = more[-1].__class__(more[-1].label, more[-1].params.replace(**obstacles), args.episodes, 500)
+        case = dataclasses.replace(more[-1], params=more[-1].params.replace(**obstacles))
         return len(more) - 1, case, label, True
 
     if "fast" in args.cases:
